@@ -1,0 +1,435 @@
+"""Tests for episodes.py: the on-disk layout, reading reference files, atomic writes, bad input, CLI."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+
+import episodes
+from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter, check_episode, find_episodes
+
+REPO = Path(__file__).resolve().parents[1]
+H, W, T = 24, 32, 12
+
+
+def make_image(t: int, cam_index: int) -> np.ndarray:
+    """A smooth, distinct picture per step and camera, so JPEG error stays small."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    channels = [128 + 100 * np.sin(xx / 6 + t / 3 + cam_index), 128 + 100 * np.cos(yy / 5 + cam_index),
+                np.full((H, W), 40.0 * cam_index + t)]
+    return np.clip(np.stack(channels, -1), 0, 255).astype(np.uint8)
+
+
+def make_steps(n: int = T, cams=CAMERA_NAMES, seed: int = 0) -> list[tuple[dict, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    steps = []
+    for t in range(n):
+        obs = {key: rng.normal(size=14).astype(np.float32) for key in ("qpos", "qvel", "effort")}
+        obs["images"] = {cam: make_image(t, i) for i, cam in enumerate(cams)}
+        steps.append((obs, rng.normal(size=16).astype(np.float32)))
+    return steps
+
+
+def write(out_dir, steps=None, cams=CAMERA_NAMES, **kwargs) -> Path:
+    steps = make_steps(cams=cams) if steps is None else steps
+    with EpisodeWriter(out_dir, cams, **kwargs) as writer:
+        for obs, action in steps:
+            writer.add(obs, action)
+    return writer.path
+
+
+def run_cli(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "episodes.py", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=60)
+
+
+# -----------------------------------------------------------------------------
+# round trip and layout
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_round_trip(tmp_path, compress):
+    steps = make_steps()
+    path = write(tmp_path, steps, compress=compress, sim=False, attrs={"task": "wipe", "seed": 3})
+    assert path == tmp_path / "episode_0.hdf5"
+    with Episode(path) as ep:
+        assert len(ep) == T and ep.compressed == compress and ep.sim is False
+        assert ep.camera_names == list(CAMERA_NAMES) and ep.image_shape == (H, W, 3)
+        assert ep.attrs["task"] == "wipe" and ep.attrs["seed"] == 3
+        for key in ("qpos", "qvel", "effort"):
+            np.testing.assert_array_equal(getattr(ep, key), np.stack([obs[key] for obs, _ in steps]))
+            assert getattr(ep, key).dtype == np.float32
+        actions = np.stack([action for _, action in steps])
+        np.testing.assert_array_equal(ep.action, actions)
+        np.testing.assert_array_equal(ep.base_action, actions[:, 14:])
+        assert ep.action.shape == (T, 16) and ep.action.dtype == np.float32
+        for t in (0, T - 1):
+            for cam, img in ep.images(t).items():
+                expected = steps[t][0]["images"][cam]
+                assert img.shape == (H, W, 3) and img.dtype == np.uint8
+                if compress:
+                    assert np.abs(img.astype(int) - expected).mean() < 6
+                else:
+                    np.testing.assert_array_equal(img, expected)
+        video = ep.all_images("cam_high")
+        assert video.shape == (T, H, W, 3)
+    data = episodes.read_episode(path, cameras=["cam_left_wrist"])
+    assert list(data["images"]) == ["cam_left_wrist"]
+    assert data["images"]["cam_left_wrist"].shape == (T, H, W, 3)
+    assert check_episode(path) == []
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_file_layout(tmp_path, compress):
+    cams = ("cam_right_wrist", "cam_high")  # not alphabetical: compress_len rows must follow this order
+    steps = make_steps(cams=cams)
+    path = write(tmp_path, steps, cams=cams, compress=compress, attrs={"success": True})
+    with h5py.File(path, "r") as f:
+        assert dict(f.attrs) == {"sim": True, "compress": compress, "success": True}
+        assert set(f) == {"observations", "action", "base_action"} | ({"compress_len"} if compress else set())
+        assert set(f["observations"]) == {"qpos", "qvel", "effort", "images"}
+        for key, shape in (("observations/qpos", (T, 14)), ("observations/qvel", (T, 14)),
+                           ("observations/effort", (T, 14)), ("action", (T, 14)), ("base_action", (T, 2))):
+            assert f[key].shape == shape and f[key].dtype == np.float32, key
+        assert list(f["observations/images"]) == list(cams)
+        if not compress:
+            for i, cam in enumerate(cams):
+                ds = f[f"observations/images/{cam}"]
+                assert ds.shape == (T, H, W, 3) and ds.dtype == np.uint8 and ds.chunks == (1, H, W, 3)
+                np.testing.assert_array_equal(ds[3], make_image(3, i))
+            return
+        encoded = [[cv2.imencode(".jpg", make_image(t, i), [cv2.IMWRITE_JPEG_QUALITY, 50])[1].reshape(-1)
+                    for t in range(T)] for i in range(len(cams))]
+        lengths = np.array([[buf.size for buf in row] for row in encoded], np.float32)
+        pad = int(lengths.max())
+        assert f["compress_len"].dtype == np.float32
+        np.testing.assert_array_equal(f["compress_len"][()], lengths)
+        for i, cam in enumerate(cams):
+            ds = f[f"observations/images/{cam}"]
+            assert ds.shape == (T, pad) and ds.dtype == np.uint8 and ds.chunks == (1, pad)
+            for t in range(T):
+                row, n = ds[t], encoded[i][t].size
+                np.testing.assert_array_equal(row[:n], encoded[i][t])
+                assert not row[n:].any(), "padding must be zeros"
+                assert cv2.imdecode(row, cv2.IMREAD_COLOR) is not None  # how the reference reads it
+
+
+def write_reference_real(path: Path, compress_len: bool = True) -> list[np.ndarray]:
+    """Static-ALOHA style: compressed, no effort, no base_action, cam_low, groups in default order."""
+    cams = ["cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist"]
+    frames = [[make_image(t, i) for t in range(T)] for i in range(len(cams))]
+    bufs = [[cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 50])[1].reshape(-1) for img in row]
+            for row in frames]
+    pad = max(buf.size for row in bufs for buf in row)
+    rng = np.random.default_rng(1)
+    with h5py.File(path, "w") as f:
+        f.attrs["sim"] = False
+        f.attrs["compress"] = True
+        f.create_dataset("observations/qpos", data=rng.normal(size=(T, 14)).astype(np.float32))
+        f.create_dataset("observations/qvel", data=rng.normal(size=(T, 14)).astype(np.float32))
+        f.create_dataset("action", data=rng.normal(size=(T, 14)).astype(np.float32))
+        for i, cam in enumerate(cams):
+            data = np.zeros((T, pad), np.uint8)
+            for t, buf in enumerate(bufs[i]):
+                data[t, :buf.size] = buf
+            f.create_dataset(f"observations/images/{cam}", data=data, chunks=(1, pad))
+        if compress_len:  # rows in recording order, which is not the group's alphabetical order
+            lengths = np.array([[buf.size for buf in row] for row in bufs], np.float32)
+            f.create_dataset("compress_len", data=lengths)
+    return dict(zip(cams, frames, strict=True))
+
+
+@pytest.mark.parametrize("compress_len", [True, False])
+def test_reads_reference_real_file(tmp_path, compress_len):
+    path = tmp_path / "episode_0.hdf5"
+    frames = write_reference_real(path, compress_len)
+    with Episode(path) as ep:
+        assert ep.compressed and not ep.sim
+        assert set(ep.camera_names) == {"cam_high", "cam_low", "cam_left_wrist", "cam_right_wrist"}
+        np.testing.assert_array_equal(ep.effort, np.zeros((T, 14), np.float32))
+        np.testing.assert_array_equal(ep.base_action, np.zeros((T, 2), np.float32))
+        assert ep.action.shape == (T, 16) and not ep.action[:, 14:].any()
+        for cam in ep.camera_names:
+            for t in (0, 5):
+                assert np.abs(ep.image(cam, t).astype(int) - frames[cam][t]).mean() < 6, (cam, t)
+    with Episode(path, skip_cameras=("cam_low",)) as ep:
+        assert "cam_low" not in ep.camera_names and "cam_low" not in ep.images(0)
+        assert len(ep.camera_names) == 3
+    assert check_episode(path) == []
+
+
+def test_reads_reference_sim_file(tmp_path):
+    path = tmp_path / "episode_0.hdf5"
+    images = np.stack([make_image(t, 0) for t in range(T)])
+    with h5py.File(path, "w") as f:
+        f.attrs["sim"] = True  # no compress attr in reference sim files
+        for key in ("observations/qpos", "observations/qvel", "action"):
+            f.create_dataset(key, data=np.full((T, 14), 0.5))  # no dtype given: float64 here
+        f.create_dataset("observations/images/top", data=images, chunks=(1, H, W, 3))
+    with Episode(path) as ep:
+        assert ep.sim and not ep.compressed and ep.camera_names == ["top"]
+        assert ep.qpos.dtype == np.float32 and ep.action.shape == (T, 16)
+        np.testing.assert_array_equal(ep.effort, 0)
+        np.testing.assert_array_equal(ep.all_images("top"), images)
+
+
+# -----------------------------------------------------------------------------
+# atomic writing
+
+
+@pytest.mark.parametrize("compress", [False, True])
+@pytest.mark.parametrize("exc", [RuntimeError, KeyboardInterrupt])
+def test_interrupted_episode_leaves_nothing(tmp_path, compress, exc):
+    with pytest.raises(exc):
+        with EpisodeWriter(tmp_path, CAMERA_NAMES, compress=compress) as writer:
+            for obs, action in make_steps(3):
+                writer.add(obs, action)
+            assert len(list(tmp_path.iterdir())) == 1  # only the hidden temporary file
+            assert not list(tmp_path.glob("episode_*.hdf5"))
+            raise exc()
+    assert list(tmp_path.iterdir()) == []
+    assert writer.path is None
+
+
+def test_discard_and_empty_close_leave_nothing(tmp_path):
+    writer = EpisodeWriter(tmp_path, CAMERA_NAMES)
+    obs, action = make_steps(1)[0]
+    writer.add(obs, action)
+    writer.discard()
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(EpisodeError, match="no steps"):
+        EpisodeWriter(tmp_path, CAMERA_NAMES).close()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failure_during_close_leaves_nothing(tmp_path):
+    with pytest.raises(EpisodeError, match="'bad'"):
+        with EpisodeWriter(tmp_path, CAMERA_NAMES) as writer:
+            obs, action = make_steps(1)[0]
+            writer.add(obs, action)
+            writer.attrs["bad"] = object()  # set late, so it only fails when close() writes it
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_first_free_index(tmp_path):
+    (tmp_path / "episode_0.hdf5").write_bytes(b"keep 0")
+    (tmp_path / "episode_2.hdf5").write_bytes(b"keep 2")
+    assert write(tmp_path, make_steps(2)).name == "episode_1.hdf5"
+    assert write(tmp_path, make_steps(2)).name == "episode_3.hdf5"
+    assert (tmp_path / "episode_0.hdf5").read_bytes() == b"keep 0"
+    assert (tmp_path / "episode_2.hdf5").read_bytes() == b"keep 2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"episode_{i}.hdf5" for i in range(4)]
+
+
+def test_publish_without_hard_links(tmp_path, monkeypatch):
+    def no_link(src, dst):
+        raise PermissionError(1, "Operation not permitted")  # what vfat answers
+
+    monkeypatch.setattr(episodes.os, "link", no_link)
+    (tmp_path / "episode_0.hdf5").write_bytes(b"keep 0")
+    path = write(tmp_path, make_steps(2))
+    assert path.name == "episode_1.hdf5" and len(Episode(path)) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episode_0.hdf5", "episode_1.hdf5"]
+
+
+# -----------------------------------------------------------------------------
+# bad input
+
+
+def test_add_rejects_bad_steps(tmp_path):
+    obs, action = make_steps(1)[0]
+    writer = EpisodeWriter(tmp_path, CAMERA_NAMES)
+    images = obs["images"]
+    cases = [
+        ({**obs, "qpos": np.zeros(13)}, action, "qpos"),
+        ({k: v for k, v in obs.items() if k != "qvel"}, action, "qvel"),
+        ({**obs, "effort": np.array(["a"] * 14)}, action, "effort"),
+        (obs, np.zeros(14), "action"),
+        ({**obs, "images": {**images, "cam_high": np.zeros((H, W, 3), np.float32)}}, action, "cam_high"),
+        ({**obs, "images": {**images, "cam_left_wrist": images["cam_left_wrist"][..., 0]}}, action, "left"),
+        ({**obs, "images": {"cam_high": images["cam_high"]}}, action, "cam_left_wrist"),
+        ({**obs, "images": None}, action, "images"),
+    ]
+    for bad_obs, bad_action, field in cases:
+        with pytest.raises(EpisodeError, match=field):
+            writer.add(bad_obs, bad_action)
+    assert len(writer) == 0  # rejected steps change nothing
+    writer.add(obs, action)
+    small = {cam: img[:10] for cam, img in obs["images"].items()}
+    with pytest.raises(EpisodeError, match=r"cam_high.*shape \(10, 32, 3\)"):
+        writer.add({**obs, "images": small}, action)
+    assert writer.close().name == "episode_0.hdf5" and len(Episode(writer.path)) == 1
+
+
+def test_writer_rejects_bad_settings(tmp_path):
+    with pytest.raises(EpisodeError, match="unique"):
+        EpisodeWriter(tmp_path, ["cam_high", "cam_high"])
+    with pytest.raises(EpisodeError, match="sim"):
+        EpisodeWriter(tmp_path, CAMERA_NAMES, attrs={"sim": False})
+    with pytest.raises(EpisodeError, match="'note'"):
+        EpisodeWriter(tmp_path, CAMERA_NAMES, attrs={"note": None})
+    assert list(tmp_path.iterdir()) == []
+
+
+def edit(path: Path, fn) -> Path:
+    with h5py.File(path, "r+") as f:
+        fn(f)
+    return path
+
+
+def delete(key):
+    return lambda path: edit(path, lambda f: f.__delitem__(key))
+
+
+def replace(key, data):
+    def fn(f):
+        del f[key]
+        f.create_dataset(key, data=data)
+    return lambda path: edit(path, fn)
+
+
+def cut_in_half(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def bad_files(tmp_path: Path) -> list[tuple[Path, str]]:
+    """Damaged copies of a good episode, each with the text its error must contain."""
+    def damaged(name, key, damage):
+        path = write(tmp_path / name)
+        damage(path)
+        return path, key
+
+    zeros = np.zeros
+    return [
+        damaged("truncated", "HDF5", cut_in_half),
+        damaged("random", "HDF5", lambda path: path.write_bytes(np.random.default_rng(0).bytes(5000))),
+        damaged("no_action", "/action", delete("action")),
+        damaged("no_qpos", "/observations/qpos", delete("observations/qpos")),
+        damaged("no_images", "/observations/images", delete("observations/images")),
+        damaged("qpos_shape", "/observations/qpos", replace("observations/qpos", zeros((T, 13), np.float32))),
+        damaged("action_len", "/action", replace("action", zeros((T - 1, 14), np.float32))),
+        damaged("base_shape", "/base_action", replace("base_action", zeros((T, 3), np.float32))),
+        damaged("compress_len", "/compress_len", replace("compress_len", zeros((2, T), np.float32))),
+        damaged("image_rank", "/observations/images/cam_high",
+                replace("observations/images/cam_high", zeros((T, 4, 4), np.uint8))),
+    ]
+
+
+def test_bad_files_raise_and_are_reported(tmp_path):
+    for path, key in bad_files(tmp_path):
+        with pytest.raises(EpisodeError) as info:
+            Episode(path)
+        assert str(path) in str(info.value) and key in str(info.value), str(info.value)
+        problems = check_episode(path)
+        assert len(problems) == 1 and str(path) in problems[0] and key in problems[0], problems
+
+
+def test_unknown_camera(tmp_path):
+    path = write(tmp_path)
+    with pytest.raises(EpisodeError, match=r"cam_nope.*cam_high") as info:
+        Episode(path, cameras=["cam_high", "cam_nope"])
+    assert str(path) in str(info.value)
+    with Episode(path, cameras=["cam_left_wrist"]) as ep:
+        assert ep.camera_names == ["cam_left_wrist"]
+        with pytest.raises(EpisodeError, match=r"cam_nope.*cam_high"):
+            ep.image("cam_nope", 0)
+        with pytest.raises(IndexError):
+            ep.image("cam_high", T)
+
+
+def test_corrupt_frame_and_nan_are_reported(tmp_path):
+    path = write(tmp_path)
+
+    def damage(f):
+        f["observations/images/cam_left_wrist"][4] = 7  # a row of garbage instead of a JPEG
+        qpos = f["observations/qpos"][()]
+        qpos[2, 3] = np.nan
+        f["observations/qpos"][()] = qpos
+
+    edit(path, damage)
+    with Episode(path) as ep:
+        ep.image("cam_left_wrist", 3)
+        with pytest.raises(EpisodeError, match=r"cam_left_wrist.*t=4") as info:
+            ep.image("cam_left_wrist", 4)
+        assert str(path) in str(info.value)
+    problems = check_episode(path)
+    assert len(problems) == 2
+    assert "qpos" in problems[0] and "t=2" in problems[0] and "left_forearm_roll" in problems[0]
+    assert "cam_left_wrist" in problems[1] and "1 of 12" in problems[1]
+
+
+def test_find_episodes(tmp_path):
+    for rel in ("a/episode_10.hdf5", "a/episode_2.hdf5", "a/sub/episode_1.hdf5", "a/.episode-x.hdf5.tmp",
+                "a/notes.txt"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes(b"")
+    found = [p.relative_to(tmp_path).as_posix() for p in find_episodes(tmp_path / "a")]
+    assert found == ["a/episode_2.hdf5", "a/episode_10.hdf5", "a/sub/episode_1.hdf5"]
+    with pytest.raises(EpisodeError, match="missing"):
+        find_episodes(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(EpisodeError, match="empty"):
+        find_episodes([tmp_path / "a", tmp_path / "empty"])
+
+
+# -----------------------------------------------------------------------------
+# command line
+
+
+def test_cli_check(tmp_path):
+    good = write(tmp_path / "data")
+    bad = write(tmp_path / "data")
+    bad.write_bytes(bad.read_bytes()[:1000])
+    result = run_cli("check", tmp_path / "data")
+    assert result.returncode == 1
+    assert f"OK  {good}" in result.stdout and f"BAD {bad}" in result.stdout
+    assert "Traceback" not in result.stderr
+
+    bad.unlink()
+    assert run_cli("check", tmp_path / "data").returncode == 0
+    for folder in (tmp_path / "missing", tmp_path / "empty"):
+        folder.parent.mkdir(exist_ok=True)
+        if folder.name == "empty":
+            folder.mkdir()
+        result = run_cli("check", folder)
+        assert result.returncode == 1 and str(folder) in result.stderr and "Traceback" not in result.stderr
+
+
+def test_cli_info_and_video(tmp_path):
+    path = write(tmp_path, compress=True)
+    write(tmp_path, make_steps(5), compress=True)
+    result = run_cli("info", tmp_path)
+    assert result.returncode == 0, result.stderr
+    for text in ("2 episodes", "17 steps", "min 5", "max 12", "cam_right_wrist", "24x32x3", "JPEG",
+                 "left_waist", "right_gripper", "base_linear", "base_angular"):
+        assert text in result.stdout, text
+
+    result = run_cli("video", path)
+    assert result.returncode == 0, result.stderr
+    mp4, png = tmp_path / "episode_0.mp4", tmp_path / "episode_0_actions.png"
+    assert mp4.stat().st_size > 0 and png.read_bytes()[:4] == b"\x89PNG"
+    video = cv2.VideoCapture(str(mp4))
+    ok, frame = video.read()
+    video.release()
+    assert ok and frame.shape == (H, 3 * W, 3)
+
+    out = tmp_path / "videos" / "clip.mp4"
+    out.parent.mkdir()
+    assert run_cli("video", path, "--out", out, "--fps", 25).returncode == 0
+    assert out.exists() and (out.parent / "clip_actions.png").exists()
+
+
+def test_cli_errors_are_one_line(tmp_path):
+    junk = tmp_path / "episode_0.hdf5"
+    junk.write_bytes(b"not hdf5")
+    for args in (("video", junk), ("info", tmp_path), ("video", tmp_path / "missing.hdf5")):
+        result = run_cli(*args)
+        assert result.returncode == 1, args
+        assert "Traceback" not in result.stderr, result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert str(args[1]) in result.stderr or str(junk) in result.stderr
