@@ -1,0 +1,234 @@
+"""Tests for teleop.py: the obs-before-action pairing, keeping and dropping episodes, pacing, errors, the CLI."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import teleop
+from episodes import DT, Episode, EpisodeWriter
+from sim_env import SimEnv
+from teleop import record_episode
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = ["--image-size", "24", "32"]
+
+
+class FakeRobot:
+    """Observation k holds k everywhere; step() checks that its action was computed from the latest observation."""
+
+    camera_names = ("cam_high",)
+
+    def __init__(self, dt: float = DT, success: bool | None = True, fail_at: int | None = None):
+        self.dt, self.success, self.fail_at = dt, success, fail_at
+        self.k, self.seeds = -1, []
+
+    def reset(self, seed=None):
+        self.k = 0
+        self.seeds.append(seed)
+        return self._obs()
+
+    def step(self, action):
+        assert action[0] == 100 + self.k, "the action was not computed from the latest observation"
+        if self.k == self.fail_at:
+            raise RuntimeError("servo 7 stopped answering")
+        self.k += 1
+        return self._obs()
+
+    def _obs(self) -> dict:
+        v = np.full(14, self.k, np.float32)
+        obs = {"qpos": v, "qvel": -v, "effort": 2 * v, "base_vel": np.zeros(2, np.float32),
+               "images": {"cam_high": np.full((8, 8, 3), self.k % 256, np.uint8)}, "stage": self.k}
+        if self.success is not None:  # the real robot cannot tell
+            obs["success"] = self.success
+        return obs
+
+
+def policy_for(robot: FakeRobot):
+    """Action k is 100 + k, computed from the robot's latest observation."""
+    return lambda: np.full(16, 100 + robot.k, np.float32)
+
+
+def files_in(folder: Path) -> list[str]:
+    """Every entry, hidden temporary files included."""
+    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+
+
+def run_cli(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "teleop.py", *map(str, args)], cwd=REPO, capture_output=True, text=True,
+                          timeout=120)
+
+
+# -----------------------------------------------------------------------------
+# the loop
+
+
+def test_row_t_pairs_the_observation_before_action_t(tmp_path):
+    robot = FakeRobot()
+    with EpisodeWriter(tmp_path, robot.camera_names, compress=False) as writer:  # raw: frames compare exactly
+        stats = record_episode(robot, policy_for(robot), writer, 12, seed=7)
+    assert robot.seeds == [7] and robot.k == 12  # 13 observations for 12 actions; the last is not stored
+    assert stats.steps == 12 and stats.success is True and stats.stage == 12
+    with Episode(writer.path) as ep:
+        np.testing.assert_array_equal(ep.qpos, np.repeat(np.arange(12.0), 14).reshape(12, 14))
+        np.testing.assert_array_equal(ep.action, 100 + np.repeat(np.arange(12.0), 16).reshape(12, 16))
+        assert [int(ep.image("cam_high", t)[0, 0, 0]) for t in (0, 5, 11)] == [0, 5, 11]
+
+
+class NullWriter:
+    def add(self, obs, action):
+        pass
+
+
+def test_realtime_paces_to_dt_and_sim_does_not():
+    robot = FakeRobot(dt=0.01)
+    paced = record_episode(robot, policy_for(robot), NullWriter(), 10, realtime=True)
+    assert 0.095 <= paced.seconds < 0.5 and paced.hz <= 105
+    assert paced.p99_period >= 0.009 and paced.overruns == 0
+    fast = record_episode(robot, policy_for(robot), NullWriter(), 10)
+    assert fast.seconds < 0.05 and fast.hz > 200
+
+
+def test_robot_fault_mid_episode_leaves_nothing_on_disk(tmp_path):
+    robot = FakeRobot(fail_at=5)
+    with pytest.raises(RuntimeError, match="servo 7"), EpisodeWriter(tmp_path, robot.camera_names) as writer:
+        record_episode(robot, policy_for(robot), writer, 20)
+    assert files_in(tmp_path) == []
+
+
+# -----------------------------------------------------------------------------
+# sessions: which episodes are kept
+
+
+def session_cfg(tmp_path, **kwargs) -> teleop.Config:
+    return teleop.Config(sim=True, task="fake", out=str(tmp_path), **kwargs)
+
+
+def test_a_failed_episode_is_dropped_and_the_next_seed_tried(tmp_path):
+    robot = FakeRobot(success=False)
+    session = teleop.record_session(robot, policy_for(robot), session_cfg(tmp_path, episodes=1, seed=3), 5,
+                                    {"task": "fake"}, sim=True, realtime=False)
+    assert robot.seeds == [3, 4, 5, 6, 7, 8, 9] and len(session.attempts) == 7  # 2 * 1 + 5 tries
+    assert session.successes == 0 and session.files == [] and files_in(tmp_path) == []
+
+
+def test_episodes_without_a_verdict_are_kept(tmp_path):
+    robot = FakeRobot(success=None)  # the real robot: the operator decides, so every episode counts
+    session = teleop.record_session(robot, policy_for(robot), session_cfg(tmp_path, episodes=2), 5,
+                                    {"task": "fake"}, sim=False, realtime=False)
+    assert session.successes == 2 and files_in(tmp_path) == ["episode_0.hdf5", "episode_1.hdf5"]
+    with Episode(tmp_path / "episode_1.hdf5") as ep:
+        assert ep.sim is False and "success" not in ep.attrs and "seed" not in ep.attrs
+
+
+def test_cli_drops_failed_expert_episodes(tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--max-tries", "2",
+                      "--episode-len", "20", "--out", str(out), *TINY])  # 20 steps: too short to succeed
+    assert rc == 1 and files_in(out) == []
+    captured = capsys.readouterr()
+    assert "0/2 attempts succeeded (2 failed)" in captured.out and "only 0 of 1" in captured.err
+
+
+def test_cli_keeps_failed_expert_episodes_when_asked(tmp_path):
+    rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--max-tries", "2", "--seed", "4",
+                      "--episode-len", "20", "--keep-failed", "--out", str(tmp_path), *TINY])
+    assert rc == 1  # still fewer successes than asked for
+    assert files_in(tmp_path) == ["episode_0.hdf5", "episode_1.hdf5"]
+    for i in range(2):
+        with Episode(tmp_path / f"episode_{i}.hdf5") as ep:
+            assert len(ep) == 20 and ep.attrs["success"] is False and ep.attrs["seed"] == 4 + i
+            assert ep.attrs["stage"] < 4 and ep.attrs["task"] == "transfer_cube"
+
+
+# -----------------------------------------------------------------------------
+# interruptions and errors
+
+
+def sim_that_raises(exc: BaseException, seed: int, t: int):
+    """A SimEnv whose step raises exc at step t of the episode with scene seed `seed`."""
+    class FaultySim(SimEnv):
+        def step(self, action):
+            if self.seed == seed and self.t == t:
+                raise exc
+            return super().step(action)
+    return FaultySim
+
+
+def test_ctrl_c_drops_the_current_episode_and_keeps_finished_ones(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(teleop, "SimEnv", sim_that_raises(KeyboardInterrupt(), seed=1, t=5))
+    rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "3", "--episode-len", "10",
+                      "--keep-failed", "--out", str(tmp_path), *TINY])
+    assert rc == 130 and files_in(tmp_path) == ["episode_0.hdf5"]
+    assert "interrupted" in capsys.readouterr().err
+
+
+def test_robot_fault_in_a_session_leaves_no_file(tmp_path, monkeypatch):
+    monkeypatch.setattr(teleop, "SimEnv", sim_that_raises(RuntimeError("physics exploded"), seed=0, t=3))
+    with pytest.raises(RuntimeError, match="physics exploded"):
+        teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--episode-len", "10",
+                     "--out", str(tmp_path), *TINY])
+    assert files_in(tmp_path) == []
+
+
+def test_unknown_task_is_named_with_the_valid_ones(tmp_path, capsys):
+    rc = teleop.main(["--sim", "--task", "nope", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc != 0 and "'nope'" in err and "transfer_cube" in err and "insertion" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_output_folder_that_cannot_be_created(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    rc = teleop.main(["--sim", "--task", "transfer_cube", "--out", str(tmp_path / "file" / "out")])
+    assert rc == 1 and "cannot create output folder" in capsys.readouterr().err
+
+
+def test_real_robot_mode_is_not_there_yet(capsys):
+    assert teleop.main(["--task", "transfer_cube"]) == 2
+    assert "robot.py" in capsys.readouterr().err
+
+
+# -----------------------------------------------------------------------------
+# the command line, end to end
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    out = tmp_path_factory.mktemp("teleop") / "transfer_cube"
+    result = run_cli("--sim", "--task", "transfer_cube", "--episodes", "2", "--out", out, "--seed", "0", *TINY)
+    return out, result
+
+
+def test_cli_records_successful_episodes(recorded):
+    out, result = recorded
+    assert result.returncode == 0, result.stderr
+    assert files_in(out) == ["episode_0.hdf5", "episode_1.hdf5"]
+    assert "2/2 attempts succeeded" in result.stdout and "bytes" in result.stdout
+    check = subprocess.run([sys.executable, "episodes.py", "check", out], cwd=REPO, capture_output=True,
+                           text=True, timeout=60)
+    assert check.returncode == 0, check.stdout + check.stderr
+    for seed in range(2):
+        with Episode(out / f"episode_{seed}.hdf5") as ep:
+            assert ep.sim is True and ep.compressed is True and ep.image_shape == (24, 32, 3)
+            assert ep.attrs["seed"] == seed and ep.attrs["success"] is True and ep.attrs["stage"] == 4
+            assert ep.attrs["task"] == "transfer_cube" and ep.attrs["layout"] == "static" and len(ep) == 400
+
+
+def test_cli_episode_replays_the_expert(recorded):
+    """Row 0 is the reset observation, and action t is what the expert produced at step t."""
+    out, _ = recorded
+    env = SimEnv("transfer_cube", cameras=())  # no rendering: cameras do not change the physics
+    try:
+        obs = env.reset(0)
+        expert = []
+        for _ in range(env.episode_len):
+            expert.append(env.expert())
+            env.step(expert[-1])
+    finally:
+        env.close()
+    with Episode(out / "episode_0.hdf5") as ep:
+        np.testing.assert_array_equal(ep.qpos[0], obs["qpos"])
+        np.testing.assert_array_equal(ep.action, np.array(expert, np.float32))
