@@ -583,18 +583,24 @@ class SimEnv:
 # ----------------------------------------------------------------------------------------------------------------
 # Scripted motion: Cartesian hand targets through IK, the building block of every expert.
 
+def grasp_frame(approach, closing) -> np.ndarray:
+    """Gripper orientation: x along the approach, y along the fingers' closing direction (made orthogonal)."""
+    x = np.asarray(approach, dtype=float)
+    x = x / np.linalg.norm(x)
+    y = np.asarray(closing, dtype=float)
+    y = y - x * (x @ y)
+    y = y / np.linalg.norm(y)
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
 def down_grasp(yaw: float) -> np.ndarray:
     """Gripper pointing straight down, fingers closing along the horizontal direction at `yaw` + 90 deg."""
-    x = np.array([0.0, 0.0, -1.0])
-    y = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
-    return np.stack([x, y, np.cross(x, y)], axis=1)
+    return grasp_frame([0, 0, -1], [-math.sin(yaw), math.cos(yaw), 0])
 
 
-def side_grasp(direction: np.ndarray) -> np.ndarray:
+def side_grasp(direction) -> np.ndarray:
     """Gripper pointing horizontally along `direction`, fingers closing vertically."""
-    x = np.asarray(direction, dtype=float) / np.linalg.norm(direction)
-    y = np.array([0.0, 0.0, 1.0])
-    return np.stack([x, y, np.cross(x, y)], axis=1)
+    return grasp_frame(direction, [0, 0, 1])
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
@@ -629,6 +635,16 @@ class Hands:
     def sync(self) -> None:
         """Re-read the targets from the joint targets, e.g. after the base moved the hands."""
         self.pose = {s: arm_fk(self.q[s], self.env.arm_base(s))[2] for s in ("left", "right")}
+
+    def hold(self, base=(0.0, 0.0)) -> np.ndarray:
+        """Keep the joint targets (the hands ride along with the base) and command the base."""
+        return np.array([*self.q["left"], self.grip["left"], *self.q["right"], self.grip["right"], *base])
+
+    def settle(self):
+        """Hold still until the base's delayed, lagging motion has died out, then take the hands from there."""
+        for _ in range(self.env.base_model.delay_steps + 15):
+            yield self.hold()
+        self.sync()
 
     def action(self, base=(0.0, 0.0)) -> np.ndarray:
         out = []
@@ -716,34 +732,43 @@ def rot_unit(v: np.ndarray) -> np.ndarray:
 
 
 def drive_to(env: SimEnv, hands: Hands, goal: tuple[float, float, float], v_max: float = 0.5,
-             w_max: float = 0.8, tol: float = 0.02, max_steps: int = 400):
-    """Drive the base to a planar pose (x, y, yaw) with a closed-loop unicycle controller; arms hold.
+             w_max: float = 0.8, approach: float = 0.2):
+    """Drive the base to a planar pose (x, y, yaw) on privileged odometry; the arms hold their joints.
 
-    Turn toward the goal, drive, then turn to the final heading; commands ramp so the base's lag keeps up.
+    A differential drive cannot slide sideways, so: head for a point `approach` m short of the goal on its
+    heading line, turn onto the line, roll in along it correcting the cross-track error, and square up.
     """
     gx, gy, gyaw = goal
-    for _ in range(max_steps):
+    hx, hy = math.cos(gyaw), math.sin(gyaw)
+    px, py = gx - approach * hx, gy - approach * hy
+    for _ in range(400):   # to the approach point
         x, y, yaw = env.base_pose()
-        dx, dy = gx - x, gy - y
-        dist = math.hypot(dx, dy)
-        if dist > tol:
-            heading = math.atan2(dy, dx)
-            back = abs(_wrap(heading - yaw)) > math.pi / 2 and dist < 0.6   # reverse for short hops
-            if back:
-                heading = _wrap(heading + math.pi)
-            err = _wrap(heading - yaw)
-            v = min(v_max, 1.2 * dist) * max(0.0, math.cos(err)) * (-1 if back else 1)
-            w = float(np.clip(2.0 * err, -w_max, w_max))
-        else:
-            err = _wrap(gyaw - yaw)
-            if abs(err) < 0.01 and np.linalg.norm(env._base_vel) < 0.01:
-                break
-            v, w = 0.0, float(np.clip(2.0 * err, -w_max, w_max))
-        yield env.hold_action(base=(v, w)) if hands is None else hands.action(base=(v, w))
-    for _ in range(env.base_model.delay_steps + 10):  # let the base come to rest
-        yield env.hold_action() if hands is None else hands.action()
-    if hands is not None:
-        hands.sync()
+        rho = math.hypot(px - x, py - y)
+        if rho < 0.04:
+            break
+        err = _wrap(math.atan2(py - y, px - x) - yaw)
+        v = min(v_max, 1.5 * rho + 0.05) * max(0.0, math.cos(err)) ** 2
+        yield hands.hold(base=(v, float(np.clip(2.5 * err, -w_max, w_max))))
+    yield from _turn_to(env, hands, gyaw, 0.02, w_max)
+    for _ in range(300):   # along the line
+        x, y, yaw = env.base_pose()
+        along = (gx - x) * hx + (gy - y) * hy
+        cross = -(gx - x) * hy + (gy - y) * hx
+        if abs(along) < 0.006:
+            break
+        v = float(np.clip(2.0 * along, -0.3, 0.3) + 0.02 * np.sign(along))
+        w = 2.5 * _wrap(gyaw - yaw) + 6.0 * cross * np.sign(v)
+        yield hands.hold(base=(v, float(np.clip(w, -w_max, w_max))))
+    yield from _turn_to(env, hands, gyaw, 0.008, w_max)
+    yield from hands.settle()
+
+
+def _turn_to(env: SimEnv, hands: Hands, yaw_goal: float, tol: float, w_max: float):
+    for _ in range(200):
+        err = _wrap(yaw_goal - env.base_pose()[2])
+        if abs(err) < tol:
+            break
+        yield hands.hold(base=(0.0, float(np.clip(2.5 * err + 0.04 * np.sign(err), -w_max, w_max))))
 
 
 def _wrap(a: float) -> float:
@@ -920,4 +945,203 @@ class Insertion(Task):
         yield from hands.servo(20, "right", peg_error(0.05))
 
 
-TASKS: dict[str, type[Task]] = {t.name: t for t in (TransferCube, Insertion)}
+def _planar(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    return pose_matrix([x, y, z], rot_z(yaw))
+
+
+def _base_goal(T_target: np.ndarray, offset) -> tuple[float, float, float]:
+    """Base pose (x, y, yaw) that puts `T_target`'s origin at `offset` (x, y) in the base frame, facing
+    along the target's x axis."""
+    yaw = _yaw_of(T_target[:3, :3])
+    p = T_target[:3, 3] - rot_z(yaw)[:3, :2] @ np.asarray(offset)
+    return float(p[0]), float(p[1]), yaw
+
+
+MOBILE_TABLE_HEIGHT = 0.70
+
+
+class MobileHandover(Task):
+    name = "mobile_handover"
+    layout = "mobile"
+    stages = ("navigate", "grasp", "handover", "place")
+    episode_len = 800
+    description = ("drive to a table at a random pose; the right arm picks the cube up and hands it to the left "
+                   "arm, which sets it down on the green pad")
+
+    def build(self, env, rng):
+        self.base_start = (0.0, 0.0, rng.uniform(-0.3, 0.3))
+        tx, ty, tyaw = rng.uniform(1.45, 1.75), rng.uniform(-0.3, 0.3), rng.uniform(-0.35, 0.35)
+        self.T_table = _planar(tx, ty, tyaw)
+        depth, width, h = 0.5, 0.9, MOBILE_TABLE_HEIGHT
+        self.table = env.add_box([depth / 2, width / 2, h / 2], [tx, ty, h / 2], tyaw, color=(0.55, 0.38, 0.22, 1))
+        self.half = 0.02
+        # cube and pad in the table's frame, near its edge that faces the robot (the table's -x side)
+        cube = np.array([-depth / 2 + rng.uniform(0.09, 0.15), rng.uniform(-0.25, -0.05)])
+        self.pad_xy = np.array([-depth / 2 + rng.uniform(0.10, 0.15), rng.uniform(0.18, 0.28)])
+        cw = (self.T_table @ [*cube, 0, 1])[:3]
+        self.cube = env.add_box([self.half] * 3, [cw[0], cw[1], h + self.half], tyaw + rng.uniform(-0.4, 0.4),
+                                mass=0.05, color=(0.85, 0.1, 0.1, 1))
+        pw = (self.T_table @ [*self.pad_xy, 0, 1])[:3]
+        self.pad = env.add_box([0.04, 0.04, 0.0015], [pw[0], pw[1], h + 0.0015], tyaw, color=(0.1, 0.7, 0.2, 1))
+        pb.setCollisionFilterGroupMask(self.pad, -1, 0, 0, physicsClientId=env.client)  # a mark, not an obstacle
+
+    def _cube_in(self, T: np.ndarray) -> np.ndarray:
+        return (np.linalg.inv(T) @ [*self.env_ref.object_pose(self.cube)[0], 1])[:3]
+
+    def stage_done(self, env, k):
+        self.env_ref = env
+        lifted = not env.in_contact(self.cube, self.table)
+        if k == 0:  # the cube is within the right arm's grasping zone
+            c = self._cube_in(env.arm_base("right"))
+            return 0.22 < c[0] < 0.5 and abs(c[1]) < 0.2
+        if k == 1:
+            return env.touching("right", self.cube) and lifted
+        if k == 2:
+            return env.touching("left", self.cube) and not env.finger_contact("right", self.cube) and lifted
+        c = self._cube_in(self.T_table)
+        on_pad = np.linalg.norm(c[:2] - self.pad_xy) < 0.04 and abs(c[2] - MOBILE_TABLE_HEIGHT - self.half) < 0.01
+        return on_pad and not env.finger_contact("left", self.cube) and not env.finger_contact("right", self.cube)
+
+    def expert(self, env):
+        hands = Hands(env)
+        cube0 = env.object_pose(self.cube)[0]
+        T_cube_on_table = pose_matrix(cube0, self.T_table[:3, :3])
+        # stop with the cube in front of the right arm, slightly inside it
+        goal = _base_goal(T_cube_on_table, (0.50, -0.24))
+        yield from drive_to(env, hands, goal)
+        pos, R = env.object_pose(self.cube)
+        yaw = (_yaw_of(R) + math.pi / 4) % (math.pi / 2) - math.pi / 4
+        grasp_z = 0.031 - self.half
+        yield from hands.move(45, right=pose_matrix(pos + [0, 0, 0.10], down_grasp(yaw)))
+        yield from hands.move(30, right=pose_matrix(pos + [0, 0, grasp_z], down_grasp(yaw)), cartesian=True)
+        yield from hands.move(20, grip={"right": -0.1})
+        yield from hands.wait(5)
+        yield from hands.move(25, right=pose_matrix(pos + [0, 0, 0.08], down_grasp(yaw)), cartesian=True)
+        # hand over in front of the robot: right hand turns to point left, holding the cube by its x faces
+        T_base = env.link_pose("base_link")
+        Rb = T_base[:3, :3]
+        meet = (T_base @ [0.48, -0.02, MOBILE_TABLE_HEIGHT + 0.25, 1])[:3]
+        right_meet = grasp_frame(Rb @ [0, 1, 0], Rb @ [1, 0, 0])
+        left_ready = pose_matrix(meet + Rb @ [0, 0, 0.12], grasp_frame([0, 0, -1], Rb @ [0, 1, 0]))
+        yield from hands.move(60, right=pose_matrix(meet, right_meet), left=left_ready)
+        cube_now = lambda: pose_matrix(env.object_pose(self.cube)[0] + [0, 0, 0.003],  # noqa: E731
+                                       grasp_frame([0, 0, -1], Rb @ [0, 1, 0]))
+        yield from hands.move(35, left=cube_now)
+        yield from hands.move(20, grip={"left": -0.1})
+        yield from hands.wait(5)
+        yield from hands.move(15, grip={"right": 1.0})
+        yield from hands.move(30, right=pose_matrix(meet + Rb @ [-0.02, -0.12, -0.02], right_meet), cartesian=True)
+        pad = (self.T_table @ [*self.pad_xy, MOBILE_TABLE_HEIGHT + self.half + 0.003, 1])[:3]
+        down = grasp_frame([0, 0, -1], Rb @ [0, 1, 0])
+        yield from hands.move(50, left=pose_matrix(pad + [0, 0, 0.08], down),
+                              right=pose_matrix(meet + Rb @ [-0.15, -0.2, 0], right_meet))
+        yield from hands.move(30, left=pose_matrix(pad, down), cartesian=True)
+        yield from hands.move(15, grip={"left": 1.0})
+        yield from hands.move(30, left=pose_matrix(pad + [0, 0, 0.12], down), cartesian=True)
+        yield from hands.wait(20)
+
+
+class OpenDrawer(Task):
+    name = "open_drawer"
+    layout = "mobile"
+    stages = ("navigate", "grasp", "open", "release")
+    episode_len = 700
+    description = ("drive up to a cabinet at a random pose, grasp both handles of its heavy drawer and open it "
+                   "by backing up while holding on")
+
+    OPEN = 0.25        # m the drawer must come out
+    WIDTH, DEPTH, HEIGHT = 0.7, 0.45, 0.85      # cabinet
+    HANDLE_Y, HANDLE_Z, STANDOFF = 0.2, 0.74, 0.065   # handles in the drawer front's frame
+
+    def build(self, env, rng):
+        c = env.client
+        self.base_start = (0.0, 0.0, rng.uniform(-0.3, 0.3))
+        # the cabinet's front faces the robot: its x axis points out of the front, toward the start
+        cx, cy = rng.uniform(1.6, 1.9), rng.uniform(-0.3, 0.3)
+        cyaw = math.pi + rng.uniform(-0.35, 0.35)
+        self.friction = rng.uniform(10.0, 20.0)    # N the drawer's slides resist with
+        W, D, H = self.WIDTH, self.DEPTH, self.HEIGHT
+        box = lambda half, rgba: (pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c),  # noqa: E731
+                                  pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=rgba,
+                                                       physicsClientId=c))
+        body_col, body_vis = box([D / 2, W / 2, H / 2], [0.85, 0.85, 0.8, 1])
+        # the drawer: front panel plus two handles on standoffs, one compound shape
+        hz = self.HANDLE_Z - (H - 0.11)  # handle height relative to the drawer front's centre
+        halves = [[0.01, W / 2 - 0.02, 0.09], [0.011, 0.05, 0.011], [0.011, 0.05, 0.011],
+                  [self.STANDOFF / 2, 0.008, 0.008], [self.STANDOFF / 2, 0.008, 0.008],
+                  [self.STANDOFF / 2, 0.008, 0.008], [self.STANDOFF / 2, 0.008, 0.008]]
+        offs = [[0, 0, 0], [self.STANDOFF, self.HANDLE_Y, hz], [self.STANDOFF, -self.HANDLE_Y, hz]]
+        for y in (self.HANDLE_Y, -self.HANDLE_Y):
+            offs += [[self.STANDOFF / 2, y + 0.04, hz], [self.STANDOFF / 2, y - 0.04, hz]]
+        colors = [[0.6, 0.42, 0.25, 1]] + [[0.15, 0.15, 0.15, 1]] * 6
+        d_col = pb.createCollisionShapeArray([pb.GEOM_BOX] * 7, halfExtents=halves, collisionFramePositions=offs,
+                                             physicsClientId=c)
+        d_vis = pb.createVisualShapeArray([pb.GEOM_BOX] * 7, halfExtents=halves, visualFramePositions=offs,
+                                          rgbaColors=colors, physicsClientId=c)
+        self.cabinet = pb.createMultiBody(
+            0, body_col, body_vis, basePosition=[cx, cy, H / 2],
+            baseOrientation=pb.getQuaternionFromEuler([0, 0, cyaw]),
+            linkMasses=[3.0], linkCollisionShapeIndices=[d_col], linkVisualShapeIndices=[d_vis],
+            linkPositions=[[D / 2 + 0.01, 0, H / 2 - 0.11]], linkOrientations=[[0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0]], linkInertialFrameOrientations=[[0, 0, 0, 1]],
+            linkParentIndices=[0], linkJointTypes=[pb.JOINT_PRISMATIC], linkJointAxis=[[1, 0, 0]],
+            physicsClientId=c)
+        pb.changeDynamics(self.cabinet, 0, jointLowerLimit=0.0, jointUpperLimit=0.38, lateralFriction=1.0,
+                          physicsClientId=c)
+        # Coulomb friction of the slides: a velocity motor that holds still with a bounded force
+        pb.setJointMotorControl2(self.cabinet, 0, pb.VELOCITY_CONTROL, targetVelocity=0, force=self.friction,
+                                 physicsClientId=c)
+        self.T_cab = _planar(cx, cy, cyaw)
+
+    def opening(self, env) -> float:
+        return pb.getJointState(self.cabinet, 0, physicsClientId=env.client)[0]
+
+    def handle(self, env, side: str) -> np.ndarray:
+        """World position of a handle's grip point. The robot's left hand takes the handle on its left."""
+        st = pb.getLinkState(self.cabinet, 0, computeForwardKinematics=1, physicsClientId=env.client)
+        T = pose_matrix(st[4], np.array(pb.getMatrixFromQuaternion(st[5])).reshape(3, 3))
+        y = -self.HANDLE_Y if side == "left" else self.HANDLE_Y   # the cabinet faces the robot: sides swap
+        return (T @ [self.STANDOFF, y, self.HANDLE_Z - (self.HEIGHT - 0.11), 1])[:3]
+
+    def _holding(self, env, side) -> bool:
+        return env.touching(side, self.cabinet, 0)
+
+    def stage_done(self, env, k):
+        if k == 0:
+            return all(np.linalg.norm((np.linalg.inv(env.arm_base(s)) @ [*self.handle(env, s), 1])[:2]) < 0.48
+                       for s in ("left", "right"))
+        if k == 1:
+            return self._holding(env, "left") and self._holding(env, "right")
+        if k == 2:
+            return self.opening(env) > self.OPEN and (self._holding(env, "left") or self._holding(env, "right"))
+        return (self.opening(env) > self.OPEN and not env.finger_contact("left", self.cabinet, 0)
+                and not env.finger_contact("right", self.cabinet, 0))
+
+    def expert(self, env):
+        hands = Hands(env)
+        front = self.T_cab @ pose_matrix([self.DEPTH / 2, 0, 0], rot_z(math.pi))  # facing into the cabinet
+        yield from drive_to(env, hands, _base_goal(front, (0.62, 0.0)))
+        Rb = env.link_pose("base_link")[:3, :3]
+        down = grasp_frame([0, 0, -1], Rb @ [1, 0, 0])  # fingers close front-to-back around the bar
+        pre = {s: pose_matrix(self.handle(env, s) + [0, 0, 0.1], down) for s in ("left", "right")}
+        yield from hands.move(50, **pre)
+        at = {s: pose_matrix(self.handle(env, s) + [0, 0, 0.004], down) for s in ("left", "right")}
+        yield from hands.move(30, cartesian=True, **at)
+        yield from hands.move(20, grip={"left": -0.1, "right": -0.1})
+        yield from hands.wait(5)
+        # back up, holding on: arms keep their joint targets, the base steers to stay square to the cabinet
+        cab_yaw = _yaw_of(self.T_cab[:3, :3])
+        for _ in range(300):
+            if self.opening(env) > self.OPEN + 0.05:
+                break
+            x, y, yaw = env.base_pose()
+            heading_err = _wrap(cab_yaw + math.pi - yaw)
+            yield hands.hold(base=(-0.12, float(np.clip(1.5 * heading_err, -0.3, 0.3))))
+        yield from hands.settle()
+        yield from hands.move(15, grip={"left": 1.0, "right": 1.0})
+        up = {s: pose_matrix(hands.pose[s][:3, 3] + [0, 0, 0.12], hands.pose[s][:3, :3]) for s in ("left", "right")}
+        yield from hands.move(30, cartesian=True, **up)
+        yield from hands.wait(10)
+
+
+TASKS: dict[str, type[Task]] = {t.name: t for t in (TransferCube, Insertion, MobileHandover, OpenDrawer)}
