@@ -11,9 +11,13 @@ noise) so that open-loop replay drifts the way it does on the real Tracer.
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
+import sys
 import tempfile
+import time
 from collections import deque
 from dataclasses import dataclass
 
@@ -117,7 +121,7 @@ def _ik_solve(base: np.ndarray, pos: np.ndarray, R: np.ndarray, q0: np.ndarray, 
         J[3:] = 0.3 * axes.T
         # weighted DLS with a pull of forearm_roll toward zero in the null space: near a straight wrist,
         # forearm_roll and wrist_rotate turn about one axis, and the solver must not wind them up in opposition
-        dq0 = -0.1 * q * IK_ROLL_MASK
+        dq0 = -0.1 * min(1.0, err_norm / 0.01) * q * IK_ROLL_MASK   # fades out as the target is reached
         JW = J * IK_WEIGHT_INV
         dq = IK_WEIGHT_INV * (J.T @ np.linalg.solve(JW @ J.T + lam * lam * np.eye(6), err - J @ dq0)) + dq0
         q = np.clip(q + dq, IK_LOWER, IK_UPPER)
@@ -214,7 +218,7 @@ def _arm_urdf(side: str, parent: str, xyz, yaw: float) -> str:
                         limits=(0.0, h_max, FINGER_FORCE, 1.0)))
     cam = f"{side}_wrist_cam"
     s.append(f'<link name="{cam}">{_inertial(0.01, (0.01, 0.01, 0.01))}</link>')
-    s.append(_joint(f"{side}_wrist_cam_mount", "fixed", prev, cam, xyz=(0.01, 0, 0.075)))
+    s.append(_joint(f"{side}_wrist_cam_mount", "fixed", prev, cam, xyz=(0.045, 0, 0.06)))
     return "\n".join(s)
 
 
@@ -283,9 +287,9 @@ class BaseModel:
     """
     delay_steps: int = 3          # transport delay of commands, in control steps
     lag: float = 0.12             # first-order time constant, s
-    gain_std: float = 0.08        # per-episode relative error of linear and angular gain (wheel radius, slip)
-    curvature_std: float = 0.04   # per-episode yaw rate per m/s of forward speed (unequal wheels), rad/m
-    noise_std: float = 0.08       # relative noise per step, low-passed by the lag
+    gain_std: float = 0.025       # per-episode relative error of linear and angular gain (wheel radius, slip)
+    curvature_std: float = 0.02   # per-episode yaw rate per m/s of forward speed (unequal wheels), rad/m
+    noise_std: float = 0.05       # relative noise per step, low-passed by the lag
     noise: bool = True            # False: only lag and delay, so a replay reproduces its recording
 
 
@@ -402,7 +406,8 @@ class SimEnv:
     # --- stepping ----------------------------------------------------------------------------------------
     def step(self, action: np.ndarray) -> dict:
         """Apply one 16-D action (14 joint targets + base linear/angular velocity) for DT seconds."""
-        action = np.asarray(action, dtype=np.float64)
+        # float32, as episode files store it, so replaying a file repeats a recording bit for bit
+        action = np.asarray(action, dtype=np.float32).astype(np.float64)
         if action.shape != (16,):
             raise ValueError(f"action must have shape (16,), got {action.shape}")
         if not np.all(np.isfinite(action)):
@@ -544,8 +549,8 @@ class SimEnv:
         if cam in ("cam_left_wrist", "cam_right_wrist"):
             T = self.link_pose(f"{cam.split('_')[1]}_wrist_cam")
             R = T[:3, :3]
-            look = R @ np.array([0.82, 0.0, -0.57])  # forward and down, at the finger tips
-            return T[:3, 3], T[:3, 3] + look, R @ np.array([0.57, 0.0, 0.82]), 70.0
+            look = R @ np.array([0.87, 0.0, -0.5])  # forward and down, at the finger tips
+            return T[:3, 3], T[:3, 3] + look, R @ np.array([0.5, 0.0, 0.87]), 75.0
         if self.layout == "mobile":
             T = self.link_pose("cam_high") if cam == "cam_high" else self.link_pose("base_link") @ pose_matrix(
                 [0.35, 0, 0.45], np.eye(3))
@@ -1145,3 +1150,116 @@ class OpenDrawer(Task):
 
 
 TASKS: dict[str, type[Task]] = {t.name: t for t in (TransferCube, Insertion, MobileHandover, OpenDrawer)}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Open-loop replay, and the command line
+
+def replay(env: SimEnv, actions: np.ndarray, seed: int, noise_seed: int | None = None,
+           bare: bool = False) -> np.ndarray:
+    """Run recorded actions open loop from the recorded scene; returns the right hand's path (T+1, 3).
+
+    With the same noise seed (or base noise off) this reproduces the recording; with another the base errs
+    differently and the hands end up elsewhere, as when a demonstration is replayed on the real robot.
+    `bare` moves the task's objects far out of the way, for base-only tests on an empty floor.
+    """
+    env.reset(seed=seed, noise_seed=noise_seed)
+    if bare:
+        for i in range(pb.getNumBodies(physicsClientId=env.client)):
+            uid = pb.getBodyUniqueId(i, physicsClientId=env.client)
+            if uid not in (env.robot, env.floor):
+                pb.resetBasePositionAndOrientation(uid, [50.0 + 5 * i, 50.0, 1.0], [0, 0, 0, 1],
+                                                   physicsClientId=env.client)
+    path = [env.tcp_pose("right")[:3, 3]]
+    for a in actions:
+        env.step(a)
+        path.append(env.tcp_pose("right")[:3, 3])
+    return np.array(path)
+
+
+def turn_actions(radius: float = 1.0, speed: float = 0.5, angle: float = math.pi) -> np.ndarray:
+    """Base commands for a turn of `angle` on a circle of `radius` (the paper's replay test), arms still,
+    with half-second ramps at both ends."""
+    ramp = int(0.5 / DT)
+    cruise = int(round((angle * radius / speed - 0.5) / DT))  # the ramps together cover 0.5 s of cruise
+    profile = np.concatenate([np.linspace(0, 1, ramp), np.ones(cruise), np.linspace(1, 0, ramp), np.zeros(25)])
+    arms = np.concatenate([START_ARM_POSE, [1.0], START_ARM_POSE, [1.0]])
+    return np.array([np.concatenate([arms, [speed * s, speed / radius * s]]) for s in profile])
+
+
+def _expert_stats(task: str, seeds: range, cameras: tuple[str, ...], image_size) -> dict:
+    env = SimEnv(task, image_size=image_size, cameras=cameras)
+    reached = np.zeros(len(env.task.stages), dtype=int)
+    ok, steps, t0 = 0, 0, time.perf_counter()
+    for seed in seeds:
+        env.reset(seed=seed)
+        for _ in range(env.episode_len):
+            env.step(env.expert())
+        steps += env.episode_len
+        reached[:env.stage] += 1
+        ok += env.success
+    env.close()
+    return {"task": task, "episodes": len(seeds), "success": ok, "stages": dict(zip(env.task.stages,
+            reached.tolist(), strict=True)), "ms_per_step": 1000 * (time.perf_counter() - t0) / steps}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("list", help="tasks, their layout, stages and episode length")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("expert", help="success of the scripted expert over seeds (stage by stage)")
+    p.add_argument("--task", default="all")
+    p.add_argument("--seeds", type=int, default=50)
+    p.add_argument("--start", type=int, default=0, help="first seed")
+    p.add_argument("--render", action="store_true", help="render the three cameras (to time a full step)")
+    p.add_argument("--image-size", type=int, nargs=2, default=(120, 160), metavar=("H", "W"))
+    p = sub.add_parser("drift", help="open-loop replay error after a 180-degree, 1 m radius turn of the base")
+    p.add_argument("--replays", type=int, default=20)
+    p.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    if args.cmd == "list":
+        rows = [{"task": t.name, "layout": t.layout, "stages": list(t.stages), "episode_len": t.episode_len,
+                 "description": t.description} for t in TASKS.values()]
+        if args.json:
+            print(json.dumps(rows, indent=2))
+        else:
+            for r in rows:
+                print(f"{r['task']:<16} {r['layout']:<7} {r['episode_len']:>4} steps   "
+                      f"{' > '.join(r['stages'])}\n{'':<16} {r['description']}")
+        return 0
+    if args.cmd == "expert":
+        names = list(TASKS) if args.task == "all" else [args.task]
+        for name in names:
+            if name not in TASKS:
+                print(f"error: unknown task {name!r}: expected one of {', '.join(TASKS)}", file=sys.stderr)
+                return 2
+        cams = CAMERA_NAMES if args.render else ()
+        for name in names:
+            r = _expert_stats(name, range(args.start, args.start + args.seeds), cams, tuple(args.image_size))
+            stages = "  ".join(f"{k} {v}/{r['episodes']}" for k, v in r["stages"].items())
+            print(f"{name:<16} success {r['success']}/{r['episodes']}   {stages}   "
+                  f"{r['ms_per_step']:.1f} ms/step{' with cameras' if args.render else ''}")
+        return 0
+    # drift: record the turn once, replay it with other base noise, compare where the right hand ends up
+    env = SimEnv("open_drawer", cameras=())
+    actions = turn_actions()
+    ref = replay(env, actions, args.seed, noise_seed=0, bare=True)[-1]
+    ends = np.array([replay(env, actions, args.seed, noise_seed=1 + i, bare=True)[-1]
+                     for i in range(args.replays)])
+    err = np.linalg.norm((ends - ref)[:, :2], axis=1)
+    quiet = SimEnv("open_drawer", cameras=(), base=BaseModel(noise=False))
+    same = np.linalg.norm(replay(quiet, actions, args.seed, bare=True)[-1]
+                          - replay(quiet, actions, args.seed, bare=True)[-1])
+    env.close()
+    quiet.close()
+    print(f"180-degree turn, 1 m radius, {len(actions)} steps: right hand's end off the recording by "
+          f"{100 * err.mean():.1f} cm on average (min {100 * err.min():.1f}, max {100 * err.max():.1f}) "
+          f"over {args.replays} replays; with base noise off a replay reproduces it to {100 * same:.4f} cm")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

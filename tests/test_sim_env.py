@@ -1,0 +1,235 @@
+"""The PyBullet Mobile ALOHA: tasks, experts, stages, seeding, base tracking and open-loop replay."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+import sim_env
+from episodes import Episode, EpisodeWriter, check_episode
+from sim_env import TASKS, BaseModel, SimEnv, replay
+from teleop import record_episode
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_expert(env: SimEnv, seed: int) -> list[int]:
+    """Roll the expert out for the task's full length; returns the stage after every step."""
+    env.reset(seed=seed)
+    stages = []
+    for _ in range(env.episode_len):
+        env.step(env.expert())
+        stages.append(env.stage)
+    return stages
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_expert_succeeds_and_stages_advance_in_order(task):
+    env = SimEnv(task, cameras=())
+    try:
+        for seed in (0, 1):
+            stages = run_expert(env, seed)
+            assert env.success, f"{task} seed {seed}: expert stopped at stage {env.stage} of {env.task.stages}"
+            steps = np.diff([0] + stages)
+            assert np.all(steps >= 0), "a stage was undone"
+            assert stages[-1] == len(env.task.stages)
+    finally:
+        env.close()
+
+
+def test_a_later_stage_cannot_be_skipped_to():
+    env = SimEnv("transfer_cube", cameras=())
+    try:
+        env.reset(seed=0)
+        done = {2}  # pretend only the third stage's condition holds
+        env.task.stage_done = lambda env_, k: k in done
+        env._update_stage()
+        assert env.stage == 0
+        done.update({0, 1})
+        env._update_stage()
+        assert env.stage == 3 and not env.success
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_same_seed_same_initial_state(task):
+    env = SimEnv(task, image_size=(24, 32))
+    try:
+        a, b, c = env.reset(seed=5), env.reset(seed=5), env.reset(seed=6)
+        for key in ("qpos", "qvel", "effort"):
+            np.testing.assert_array_equal(a[key], b[key])
+        for cam in env.camera_names:
+            np.testing.assert_array_equal(a["images"][cam], b["images"][cam])
+        assert any(not np.array_equal(a["images"][cam], c["images"][cam]) for cam in env.camera_names)
+    finally:
+        env.close()
+
+
+def test_observation_layout_and_cameras():
+    env = SimEnv("mobile_handover", image_size=(30, 40))
+    try:
+        obs = env.reset(seed=0)
+        for key in ("qpos", "qvel", "effort"):
+            assert obs[key].shape == (14,) and obs[key].dtype == np.float32
+        assert obs["base_vel"].shape == (2,)
+        assert set(obs["images"]) == {"cam_high", "cam_left_wrist", "cam_right_wrist"}
+        for img in obs["images"].values():
+            assert img.shape == (30, 40, 3) and img.dtype == np.uint8
+        # the grippers start open: normalized 1
+        assert obs["qpos"][6] == pytest.approx(1.0, abs=0.02) and obs["qpos"][13] == pytest.approx(1.0, abs=0.02)
+        assert env.dt == 0.02
+    finally:
+        env.close()
+
+
+def test_grasps_hold_by_friction_not_attachment():
+    env = SimEnv("transfer_cube", cameras=())
+    try:
+        env.reset(seed=0)
+        while env.stage < 2:  # until the right hand has lifted the cube (held from above)
+            env.step(env.expert())
+        for _ in range(20):
+            env.step(env.expert())
+        z_held = env.object_pose(env.task.cube)[0][2]
+        assert z_held > sim_env.TABLE_HEIGHT + 0.1
+        # the only constraints in the world couple each hand's two fingers
+        n = pb.getNumConstraints(physicsClientId=env.client)
+        assert n == 2
+        for i in range(n):
+            info = pb.getConstraintInfo(pb.getConstraintUniqueId(i, physicsClientId=env.client),
+                                        physicsClientId=env.client)
+            assert info[0] == env.robot and info[2] == env.robot and info[4] == pb.JOINT_GEAR
+        # opening the right hand lets the cube fall onto the table
+        hold = env.hold_action()
+        hold[13] = 1.0
+        for _ in range(60):
+            env.step(hold)
+        assert env.object_pose(env.task.cube)[0][2] < sim_env.TABLE_HEIGHT + 0.03
+    finally:
+        env.close()
+
+
+def test_fk_matches_physics_and_ik_reaches_targets():
+    env = SimEnv("transfer_cube", cameras=())
+    try:
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        base = env.arm_base("left")
+        for _ in range(5):
+            q = rng.uniform(sim_env.IK_LOWER / 2, sim_env.IK_UPPER / 2)
+            for j, v in zip(env.arm_joints["left"], q, strict=True):
+                pb.resetJointState(env.robot, j, v, physicsClientId=env.client)
+            np.testing.assert_allclose(sim_env.arm_fk(q, base)[2], env.tcp_pose("left"), atol=1e-6)
+            target = sim_env.arm_fk(q, base)[2]
+            q0 = q + rng.normal(0, 0.15, 6)  # warm-started, as the experts use it
+            q_ik = sim_env.arm_ik(base, target[:3, 3], target[:3, :3], q0, iters=300)
+            np.testing.assert_allclose(sim_env.arm_fk(q_ik, base)[2], target, atol=2e-3)
+    finally:
+        env.close()
+
+
+def test_base_tracks_commands_late_and_imperfectly():
+    env = SimEnv("open_drawer", cameras=(), base=BaseModel(noise=False))
+    try:
+        env.reset(seed=0)
+        cmd = np.concatenate([env.hold_action()[:14], [0.4, 0.0]])
+        v = [env.step(cmd)["base_vel"][0] for _ in range(40)]
+        delay = env.base_model.delay_steps
+        assert np.allclose(v[:delay], 0.0, atol=1e-3)   # nothing happens for the delay
+        assert 0.0 < v[delay + 1] < 0.3                  # then a first-order lag
+        assert v[-1] == pytest.approx(0.4, abs=0.01)     # and with noise off, the commanded speed
+    finally:
+        env.close()
+
+
+def record_mobile_episode(tmp_path: Path, base: BaseModel, seed: int = 0) -> tuple[Path, np.ndarray]:
+    """Record the expert on mobile_handover through teleop's loop; also return the right hand's live path."""
+    env = SimEnv("mobile_handover", image_size=(24, 32), base=base)
+    path = []
+
+    def policy():
+        path.append(env.tcp_pose("right")[:3, 3])
+        return env.expert()
+
+    try:
+        with EpisodeWriter(tmp_path, env.camera_names) as writer:
+            stats = record_episode(env, policy, writer, env.episode_len, seed=seed)
+        path.append(env.tcp_pose("right")[:3, 3])
+    finally:
+        env.close()
+    assert stats.success
+    return writer.path, np.array(path)
+
+
+def test_open_loop_replay_drifts_with_base_noise_and_reproduces_without(tmp_path):
+    noisy_file, noisy_path = record_mobile_episode(tmp_path / "noisy", BaseModel())
+    quiet_file, quiet_path = record_mobile_episode(tmp_path / "quiet", BaseModel(noise=False))
+    assert check_episode(noisy_file) == [] and check_episode(quiet_file) == []
+
+    env = SimEnv("mobile_handover", cameras=())
+    try:
+        with Episode(noisy_file) as ep:
+            actions = ep.action
+        drift = np.linalg.norm(replay(env, actions, seed=0, noise_seed=123) - noisy_path, axis=1)
+        assert drift[-1] > 0.03, f"replay ended only {drift[-1]:.3f} m off the recorded hand path"
+        env.close()
+
+        env = SimEnv("mobile_handover", cameras=(), base=BaseModel(noise=False))
+        with Episode(quiet_file) as ep:
+            same = replay(env, ep.action, seed=0)
+        np.testing.assert_allclose(same, quiet_path, atol=1e-9)
+    finally:
+        env.close()
+
+
+def test_paper_turn_replay_error_exceeds_10_cm():
+    """The paper's appendix: a 180-degree turn of 1 m radius, replayed open loop, ends >10 cm off."""
+    env = SimEnv("open_drawer", cameras=())
+    try:
+        actions = sim_env.turn_actions()
+        ref = replay(env, actions, seed=0, noise_seed=0, bare=True)
+        assert np.degrees(abs(env.base_pose()[2] - 0.0)) == pytest.approx(180, abs=20)
+        ends = [replay(env, actions, seed=0, noise_seed=s, bare=True)[-1] for s in range(1, 6)]
+        err = np.linalg.norm(np.array(ends)[:, :2] - ref[-1, :2], axis=1)
+        assert err.mean() > 0.10
+    finally:
+        env.close()
+
+
+def test_bad_input_is_named():
+    with pytest.raises(ValueError, match="nope"):
+        SimEnv("nope")
+    with pytest.raises(ValueError, match="cam_middle"):
+        SimEnv("transfer_cube", cameras=("cam_middle",))
+    env = SimEnv("transfer_cube", cameras=())
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="16"):
+            env.step(np.zeros(14))
+        with pytest.raises(ValueError, match="NaN"):
+            env.step(np.full(16, np.nan))
+    finally:
+        env.close()
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "sim_env.py", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_list_and_expert():
+    out = run_cli("list", "--json")
+    assert out.returncode == 0, out.stderr
+    rows = json.loads(out.stdout)
+    assert {r["task"] for r in rows} == set(TASKS)
+    assert {r["layout"] for r in rows} == {"static", "mobile"}
+    assert all(len(r["stages"]) >= 3 and r["episode_len"] > 0 for r in rows)
+    out = run_cli("expert", "--task", "transfer_cube", "--seeds", "1")
+    assert out.returncode == 0 and "success 1/1" in out.stdout, out.stdout + out.stderr
+    out = run_cli("expert", "--task", "nope")
+    assert out.returncode != 0 and "nope" in out.stderr
