@@ -416,7 +416,7 @@ class SimEnv:
             self._arm_target[side] = np.clip(action[k:k + 6], JOINT_LOWER, JOINT_UPPER)
             self._grip_target[side] = float(np.clip(action[k + 6], -0.2, 1.0))
         base_cmd = self._track_base(action[14:16])
-        for _ in range(PHYSICS_HZ // 50):
+        for _ in range(round(DT * PHYSICS_HZ)):
             self._apply_controls(base_cmd)
             pb.stepSimulation(physicsClientId=self.client)
         self.t += 1
@@ -990,20 +990,20 @@ class MobileHandover(Task):
         self.pad = env.add_box([0.04, 0.04, 0.0015], [pw[0], pw[1], h + 0.0015], tyaw, color=(0.1, 0.7, 0.2, 1))
         pb.setCollisionFilterGroupMask(self.pad, -1, 0, 0, physicsClientId=env.client)  # a mark, not an obstacle
 
-    def _cube_in(self, T: np.ndarray) -> np.ndarray:
-        return (np.linalg.inv(T) @ [*self.env_ref.object_pose(self.cube)[0], 1])[:3]
+    def _cube_in(self, env: SimEnv, T: np.ndarray) -> np.ndarray:
+        """The cube's position in the frame T."""
+        return (np.linalg.inv(T) @ [*env.object_pose(self.cube)[0], 1])[:3]
 
     def stage_done(self, env, k):
-        self.env_ref = env
         lifted = not env.in_contact(self.cube, self.table)
         if k == 0:  # the cube is within the right arm's grasping zone
-            c = self._cube_in(env.arm_base("right"))
+            c = self._cube_in(env, env.arm_base("right"))
             return 0.22 < c[0] < 0.5 and abs(c[1]) < 0.2
         if k == 1:
             return env.touching("right", self.cube) and lifted
         if k == 2:
             return env.touching("left", self.cube) and not env.finger_contact("right", self.cube) and lifted
-        c = self._cube_in(self.T_table)
+        c = self._cube_in(env, self.T_table)
         on_pad = np.linalg.norm(c[:2] - self.pad_xy) < 0.04 and abs(c[2] - MOBILE_TABLE_HEIGHT - self.half) < 0.01
         return on_pad and not env.finger_contact("left", self.cube) and not env.finger_contact("right", self.cube)
 
