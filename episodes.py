@@ -26,7 +26,7 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from functools import cached_property
 from pathlib import Path
 from typing import NoReturn
@@ -597,19 +597,35 @@ def _plot_actions(ep: Episode, out: Path) -> None:
     fig.savefig(out, dpi=80)
 
 
-def _write_mp4(ep: Episode, out: Path, fps: float) -> None:
-    h, w, _ = ep.image_shape
-    size = (w * len(ep.camera_names), h)
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
-    if not writer.isOpened():
-        raise EpisodeError(f"{out}: cannot open an mp4 video writer there")
+def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | Path, fps: float = 1 / DT) -> Path:
+    """Stream RGB frames into an mp4: each frame one HxWx3 image, or a dict of camera images put side by side.
+
+    Every image is resized to the first one's size. Frames are consumed one at a time, so a long rollout
+    never sits in memory. On any failure no half-written video is left behind.
+    """
+    out, writer = Path(out), None
     try:
-        for t in range(len(ep)):
-            frames = [img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h))
-                      for img in ep.images(t).values()]
-            writer.write(cv2.cvtColor(np.hstack(frames), cv2.COLOR_RGB2BGR))  # files hold RGB, cv2 wants BGR
-    finally:
-        writer.release()
+        for frame in frames:
+            images = list(frame.values()) if isinstance(frame, dict) else [frame]
+            if writer is None:
+                h, w = images[0].shape[:2]
+                size = (w * len(images), h)
+                writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
+                if not writer.isOpened():
+                    raise EpisodeError(f"{out}: cannot open an mp4 video writer there")
+            if w * len(images) != size[0]:
+                raise EpisodeError(f"{out}: a frame has {len(images)} images, the first had {size[0] // w}")
+            row = np.hstack([img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h)) for img in images])
+            writer.write(cv2.cvtColor(row, cv2.COLOR_RGB2BGR))  # frames are RGB, cv2 wants BGR
+        if writer is None:
+            raise EpisodeError(f"{out}: no frames to write")
+    except BaseException:
+        if writer is not None:
+            writer.release()
+        out.unlink(missing_ok=True)
+        raise
+    writer.release()
+    return out
 
 
 def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 / DT) -> tuple[Path, Path]:
@@ -618,11 +634,7 @@ def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 
     out = Path(out) if out is not None else path.with_suffix(".mp4")
     plot = out.with_name(f"{out.stem}_actions.png")
     with Episode(path) as ep:
-        try:
-            _write_mp4(ep, out, fps)
-        except BaseException:  # no half-written video left behind
-            out.unlink(missing_ok=True)
-            raise
+        write_mp4((ep.images(t) for t in range(len(ep))), out, fps)
         _plot_actions(ep, plot)
     return out, plot
 

@@ -1,0 +1,504 @@
+"""Evaluate a trained policy by rolling it out, and report sub-task success the way the paper's Table 1 does.
+
+A policy predicts a chunk of k future actions per query. `ChunkExecutor` turns chunks into one action per
+step: open loop, a query every q steps, or with temporal ensembling (a query every step, overlapping
+predictions averaged), and with the paper's base delay d: the robot executes the first k-d arm actions and
+the last k-d base actions of each chunk, because the base follows velocity commands late. Trials run on
+scene seeds that no training episode used. A sub-task's success rate is #success / #attempts, where the
+attempts are the successes of the sub-task before it, so the whole-task rate is the product of the rates.
+
+    python evaluate.py --ckpt runs/NAME/policy_best.ckpt --sim --task mobile_handover --trials 50
+    python evaluate.py --ckpt runs/NAME/policy_best.ckpt --sim --task mobile_handover --temporal-ensemble --base-delay 5
+    python evaluate.py --sim --task mobile_handover --replay data/mobile_handover/episode_0.hdf5 --trials 20
+
+Results go to --out (default: <checkpoint folder>/eval_<task>): results.json (settings, per-trial records,
+the stage table, latency), results.md (the table) and mp4s of the first --videos trials. --replay runs a
+recorded episode's actions open loop in its own scene with other base noise, as replaying a demonstration
+on the real robot: the baseline a closed-loop policy has to beat (default --out: runs/replay_<task>).
+The real-robot mode (--robot) needs robot.py and comes with it.
+"""
+
+import argparse
+import collections
+import json
+import math
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, write_mp4
+from sim_env import TASKS, SimEnv
+
+
+@dataclass
+class Config:
+    ckpt: str | None = None                 # checkpoint to evaluate (cotrain.py's policy_best.ckpt or policy_last.ckpt)
+    sim: bool = False                       # evaluate in the PyBullet sim
+    robot: bool = False                     # evaluate on the real robot (needs robot.py)
+    task: str = "transfer_cube"             # task to evaluate on (a key of sim_env.TASKS)
+    trials: int = 50                        # rollouts (the paper: 20 per task)
+    query_every: int | None = None          # q: steps between policy queries; None means k - d (whole chunk open loop)
+    temporal_ensemble: bool = False         # query every step and average all predictions for the step
+    ensemble_m: float = 0.01                # temporal ensembling weights exp(-m * i), i = 0 for the oldest prediction
+    base_delay: int = 0                     # d: base actions are taken d steps ahead in the chunk
+    seed: int = 100000                      # first scene seed; seeds of training episodes are skipped
+    max_steps: int | None = None            # steps per trial; None means the task's episode_len
+    videos: int = 2                         # mp4s of the first N trials
+    out: str | None = None                  # output folder; None: <ckpt folder>/eval_<task> or runs/replay_<task>
+    device: str = "cpu"                     # where the policy runs (cpu, cuda, mps)
+    warmup: int = 3                         # untimed policy queries before the trials (first calls pay for setup)
+    replay: str | None = None               # episode file whose actions are replayed open loop instead of a policy
+    replay_noise_seed: int | str | None = None  # base noise of replay i: N + i, "recorded", or None for fresh seeds
+
+    @property
+    def out_dir(self) -> Path:
+        if self.out:
+            return Path(self.out)
+        if self.replay or not self.ckpt:
+            return Path(f"runs/{'replay' if self.replay else 'eval'}_{self.task}")
+        return Path(self.ckpt).parent / f"eval_{self.task}"
+
+
+class Policy(Protocol):
+    """What evaluation needs of a trained policy (cotrain.LoadedPolicy provides it)."""
+    kind: str
+    task: str | None
+    camera_names: tuple[str, ...]
+    image_size: tuple[int, int]
+    chunk_size: int
+    data_seeds: set[int]
+    step: int
+
+    def act(self, images: dict[str, np.ndarray], qpos: np.ndarray) -> np.ndarray: ...
+
+
+# -----------------------------------------------------------------------------
+# action chunks -> one action per step
+
+
+class ChunkExecutor:
+    """Turns action chunks into one action per step (pure numpy, no robot).
+
+    A chunk of k actions predicted at step t0 is meant for steps t0 .. t0+k-1. With base delay d the
+    effective chunk is the arm targets chunk[:k-d, :14] beside the base velocities chunk[d:, 14:], k-d steps
+    long: the base follows its commands about d steps late, so it is sent them d steps early. Then either
+    the effective chunk runs open loop, a new query every q steps (1 <= q <= k-d), or with temporal
+    ensembling: a query every step, and the action for step t is the average of every effective chunk
+    covering t, weighted exp(-m * i) with i = 0 for the oldest prediction (ACT's choice, which smooths the
+    motion). Steps t count from 0 per trial and never go back; reset() starts a new trial.
+    """
+
+    def __init__(self, chunk_size: int, query_every: int | None = None, temporal_ensemble: bool = False,
+                 base_delay: int = 0, ensemble_m: float = 0.01):
+        k, d = chunk_size, base_delay
+        if k < 1:
+            raise ValueError(f"chunk_size must be at least 1, got {k}")
+        if not 0 <= d < k:
+            raise ValueError(f"base_delay must be in 0..{k - 1} for chunk size {k}, got {d}")
+        horizon = k - d
+        if temporal_ensemble and query_every is not None:
+            raise ValueError("give query_every or temporal_ensemble, not both: temporal ensembling queries every step")
+        if query_every is not None and not 1 <= query_every <= horizon:
+            raise ValueError(f"query_every must be in 1..{horizon} (chunk size {k} - base delay {d}), "
+                             f"got {query_every}")
+        if not math.isfinite(ensemble_m):
+            raise ValueError(f"ensemble_m must be a finite number, got {ensemble_m}")
+        self.chunk_size, self.base_delay, self.horizon = k, d, horizon
+        self.temporal_ensemble, self.ensemble_m = bool(temporal_ensemble), float(ensemble_m)
+        self.query_every = 1 if temporal_ensemble else query_every or horizon
+        self.reset()
+
+    def reset(self) -> None:
+        self._chunks: list[tuple[int, np.ndarray]] = []  # (query step, effective chunk), oldest first
+
+    def needs_query(self, t: int) -> bool:
+        return not self._chunks or t - self._chunks[-1][0] >= self.query_every
+
+    def add(self, t: int, chunk: np.ndarray) -> None:
+        """Take the chunk the policy predicted from the observation at step t."""
+        chunk = np.asarray(chunk, dtype=np.float64)
+        if chunk.shape != (self.chunk_size, ACTION_DIM):
+            raise ValueError(f"chunk must have shape ({self.chunk_size}, {ACTION_DIM}), got {chunk.shape}")
+        if self._chunks and t <= self._chunks[-1][0]:
+            raise ValueError(f"query at step {t} after one at step {self._chunks[-1][0]}: reset() starts a new trial")
+        k, d = self.chunk_size, self.base_delay
+        effective = np.concatenate([chunk[:k - d, :STATE_DIM], chunk[d:, STATE_DIM:]], axis=1)
+        kept = [(t0, c) for t0, c in self._chunks if t - t0 < self.horizon] if self.temporal_ensemble else []
+        self._chunks = kept + [(t, effective)]
+
+    def action(self, t: int) -> np.ndarray:
+        """The (16,) action for step t."""
+        covering = [c[t - t0] for t0, c in self._chunks if 0 <= t - t0 < self.horizon]
+        if not covering:
+            raise ValueError(f"no chunk covers step {t}: query the policy first (needs_query)")
+        if not self.temporal_ensemble:
+            return covering[-1]
+        weights = np.exp(-self.ensemble_m * np.arange(len(covering)))  # i = 0: the oldest prediction
+        return (weights / weights.sum()) @ np.stack(covering)
+
+
+# -----------------------------------------------------------------------------
+# the paper's success table
+
+
+def success_table(records: Sequence[dict], stage_names: Sequence[str]) -> dict:
+    """Per-sub-task success over attempts (Table 1 of the paper) and the whole-task success.
+
+    A record's "stage" is how many sub-tasks the trial finished, in order. Sub-task i is attempted by the
+    trials that finished sub-task i-1 (every trial for the first), so its rate says how often the policy
+    gets past it once there. Each entry has successes, attempts and rate (a fraction, None without attempts).
+    """
+    stages = [int(r["stage"]) for r in records]
+    rows = []
+    for i, name in enumerate(stage_names):
+        attempts, successes = sum(s >= i for s in stages), sum(s > i for s in stages)
+        rows.append({"name": name, "successes": successes, "attempts": attempts,
+                     "rate": successes / attempts if attempts else None})
+    ok = sum(bool(r["success"]) for r in records)
+    whole = {"name": "whole task", "successes": ok, "attempts": len(records),
+             "rate": ok / len(records) if records else None}
+    return {"stages": rows, "whole_task": whole}
+
+
+def _cell(entry: dict) -> str:
+    if entry["rate"] is None:
+        return "-"
+    return f"{100 * entry['rate']:.0f} ({entry['successes']}/{entry['attempts']})"
+
+
+def markdown_table(table: dict, label: str = "success %") -> str:
+    """The table as Markdown: one column per sub-task, then the whole task, as in the paper."""
+    names = [row["name"] for row in table["stages"]] + ["*Whole task*"]
+    cells = [_cell(row) for row in table["stages"]] + [f"**{_cell(table['whole_task'])}**"]
+    return "\n".join([f"| | {' | '.join(names)} |", "|---" * (len(names) + 1) + "|",
+                      f"| {label} | {' | '.join(cells)} |"])
+
+
+# -----------------------------------------------------------------------------
+# rollouts
+
+
+@dataclass
+class Timing:
+    """Wall-clock cost of the trials, in seconds."""
+    queries: list[float] = field(default_factory=list)  # each policy query: the inference latency
+    steps: list[float] = field(default_factory=list)    # each control step: query when due, physics, cameras
+
+    def summary(self) -> dict:
+        ms = 1e3 * np.array(self.queries)
+        latency = None if not len(ms) else {"queries": len(ms), "mean_ms": float(ms.mean()),
+                                            "p50_ms": float(np.percentile(ms, 50)),
+                                            "p95_ms": float(np.percentile(ms, 95))}
+        return {"latency": latency, "step_ms": 1e3 * float(np.mean(self.steps)) if self.steps else None}
+
+
+def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int, max_steps: int,
+                 timing: Timing) -> Iterator[dict]:
+    """One closed-loop trial: yields the first observation and the one after each step, until success."""
+    obs = env.reset(seed=seed)
+    executor.reset()
+    yield obs
+    for t in range(max_steps):
+        if obs["success"]:
+            return
+        start = time.perf_counter()
+        if executor.needs_query(t):
+            executor.add(t, policy.act(obs["images"], obs["qpos"]))
+            timing.queries.append(time.perf_counter() - start)
+        obs = env.step(executor.action(t))
+        timing.steps.append(time.perf_counter() - start)
+        yield obs
+
+
+def replay_trial(env: SimEnv, actions: np.ndarray, seed: int, noise_seed: int | None,
+                 timing: Timing) -> Iterator[dict]:
+    """Recorded actions open loop in the recorded scene; the base errs as noise_seed says (None: as recorded)."""
+    obs = env.reset(seed=seed, noise_seed=noise_seed)
+    yield obs
+    for action in actions:
+        if obs["success"]:
+            return
+        start = time.perf_counter()
+        obs = env.step(action)
+        timing.steps.append(time.perf_counter() - start)
+        yield obs
+
+
+def run_trial(observations: Iterator[dict], video: Path | None = None) -> dict:
+    """Run a trial to its end, streaming its camera frames into an mp4 if asked; returns its record."""
+    steps, last = -1, {}
+
+    def frames():
+        nonlocal steps, last
+        for obs in observations:
+            steps, last = steps + 1, obs
+            yield obs["images"]
+
+    if video is None:
+        collections.deque(frames(), maxlen=0)
+    else:
+        write_mp4(frames(), video, fps=1 / DT)
+    return {"stage": int(last["stage"]), "success": bool(last["success"]), "length": steps}
+
+
+def trial_seeds(start: int, n: int, exclude: set[int]) -> list[int]:
+    """n scene seeds from `start` up, skipping those of training episodes: a trial must be a scene not seen."""
+    seeds, seed = [], start
+    while len(seeds) < n:
+        if seed not in exclude:
+            seeds.append(seed)
+        seed += 1
+    return seeds
+
+
+def make_executor(policy: Policy, cfg: Config) -> ChunkExecutor:
+    return ChunkExecutor(policy.chunk_size, cfg.query_every, cfg.temporal_ensemble, cfg.base_delay, cfg.ensemble_m)
+
+
+def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]]) -> list[dict]:
+    """Run (info, observations) trials in order, with a progress bar; the first cfg.videos get an mp4 each."""
+    records = []
+    bar = tqdm(trials, desc=cfg.task, unit="trial")
+    for i, (info, observations) in enumerate(bar):
+        video = cfg.out_dir / f"trial_{i}_seed_{info['seed']}.mp4" if i < cfg.videos else None
+        record = {"trial": i, **info, **run_trial(observations, video)}
+        if video is not None:
+            record["video"] = video.name
+        records.append(record)
+        bar.set_postfix({"success": sum(r["success"] for r in records)}, refresh=False)
+    bar.close()
+    return records
+
+
+def evaluate_policy(policy: Policy, cfg: Config) -> dict:
+    """Roll the policy out for cfg.trials trials in sim; writes results and videos to cfg.out_dir, returns results."""
+    executor = make_executor(policy, cfg)
+    seeds = trial_seeds(cfg.seed, cfg.trials, set(policy.data_seeds))
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names))
+    try:
+        max_steps = cfg.max_steps or env.episode_len
+        obs = env.reset(seed=seeds[0])
+        for _ in range(cfg.warmup):
+            policy.act(obs["images"], obs["qpos"])
+        timing = Timing()
+        trials = [({"seed": s}, policy_trial(env, policy, executor, s, max_steps, timing)) for s in seeds]
+        records = _run_trials(cfg, trials)
+        stage_names = env.task.stages
+    finally:
+        env.close()
+    skipped = sorted(s for s in policy.data_seeds if seeds[0] <= s <= seeds[-1])
+    results = {
+        "mode": "policy", "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
+        "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
+                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size)},
+        "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
+                      "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
+                      "base_delay": executor.base_delay, "max_steps": max_steps},
+        "seeds": seeds, "skipped_training_seeds": skipped,
+    }
+    return _finish(results, records, stage_names, timing, cfg.out_dir)
+
+
+def replay_noise_seeds(cfg: Config) -> list[int | None]:
+    """Base noise seed of each replay; None replays the recording's own noise (the sim derives it from the scene)."""
+    if cfg.replay_noise_seed == "recorded":
+        return [None] * cfg.trials
+    if cfg.replay_noise_seed is not None:
+        return [int(cfg.replay_noise_seed) + i for i in range(cfg.trials)]
+    # fresh: drawn from --seed, so reproducible, and (all but surely) not the recording's
+    return [int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(cfg.trials) % 2**31]
+
+
+def load_replay(path: str | Path, task: str) -> tuple[np.ndarray, dict, tuple[str, ...], tuple[int, int]]:
+    """(actions (T,16), attrs, camera names, image size) of a sim recording of `task`; EpisodeError otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise EpisodeError(f"{path}: no such episode file")
+    with Episode(path) as ep:
+        if ep.attrs.get("task") != task:
+            raise EpisodeError(f"{path}: recorded for task {ep.attrs.get('task')!r}, not --task {task!r}")
+        if "seed" not in ep.attrs:
+            raise EpisodeError(f"{path}: has no 'seed' attr, so its scene cannot be rebuilt (only sim recordings)")
+        return ep.action, dict(ep.attrs), tuple(ep.camera_names), tuple(ep.image_shape[:2])
+
+
+def replay_episode(cfg: Config) -> dict:
+    """Replay cfg.replay's actions open loop cfg.trials times, each with its own base noise; returns results."""
+    actions, attrs, cameras, image_size = load_replay(cfg.replay, cfg.task)
+    if cfg.max_steps:
+        actions = actions[:cfg.max_steps]
+    seed, noise_seeds = int(attrs["seed"]), replay_noise_seeds(cfg)
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    env = SimEnv(cfg.task, image_size=image_size, cameras=cameras)
+    try:
+        timing = Timing()
+        trials = [({"seed": seed, "noise_seed": "recorded" if n is None else n},
+                   replay_trial(env, actions, seed, n, timing)) for n in noise_seeds]
+        records = _run_trials(cfg, trials)
+        stage_names = env.task.stages
+    finally:
+        env.close()
+    results = {
+        "mode": "replay", "task": cfg.task, "settings": asdict(cfg), "replay": str(cfg.replay),
+        "recording": {"seed": seed, "steps": len(actions), "success": attrs.get("success"),
+                      "stage": attrs.get("stage")},
+        "seeds": [seed], "noise_seeds": [r["noise_seed"] for r in records],
+    }
+    return _finish(results, records, stage_names, timing, cfg.out_dir)
+
+
+def _finish(results: dict, records: list[dict], stage_names: Sequence[str], timing: Timing, out: Path) -> dict:
+    """Add the records, the stage table and timing to the results, and write results.json and results.md."""
+    table = success_table(records, stage_names)
+    results.update({"trials": records, "stages": table["stages"], "whole_task": table["whole_task"],
+                    "mean_length": float(np.mean([r["length"] for r in records])), **timing.summary()})
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    (out / "results.md").write_text(report(results) + "\n")
+    return results
+
+
+def _count(n: int, thing: str) -> str:
+    return f"{n} {thing}{'' if n == 1 else 's'}"
+
+
+def report(results: dict) -> str:
+    """The results as a short Markdown report: what was run, the stage table, length and timing."""
+    n = len(results["trials"])
+    if results["mode"] == "policy":
+        p, x = results["policy"], results["execution"]
+        seeds, skipped = results["seeds"], results["skipped_training_seeds"]
+        what = (f"Policy `{results['checkpoint']}` ({p['kind']}, step {p['step']}, "
+                f"trained on {p['task'] or 'an unnamed task'}); "
+                f"{_count(n, 'trial')} on scene seeds {seeds[0]}..{seeds[-1]}"
+                + (f" ({len(skipped)} used in training, skipped)" if skipped else "")
+                + f"; chunk size {x['chunk_size']}, "
+                + (f"temporal ensembling (m = {x['ensemble_m']})" if x["temporal_ensemble"]
+                   else f"query every {x['query_every']} steps")
+                + f", base delay {x['base_delay']}, at most {x['max_steps']} steps.")
+        label = f"step {p['step']}"
+    else:
+        r = results["recording"]
+        what = (f"Open-loop replay of `{results['replay']}` (scene seed {r['seed']}, {r['steps']} steps, "
+                f"recorded success {r['success']}); {_count(n, 'replay')}, base noise seeds {results['noise_seeds']}.")
+        label = "replay"
+    lines = [f"# {results['task']}", "", what, "", markdown_table(results, label), "",
+             f"Mean episode length {results['mean_length']:.1f} steps."]
+    lat = results["latency"]
+    if lat:
+        lines.append(f"Inference {lat['mean_ms']:.1f} ms per query (p50 {lat['p50_ms']:.1f}, p95 {lat['p95_ms']:.1f}, "
+                     f"{lat['queries']} queries).")
+    if results["step_ms"] is not None:
+        lines.append(f"{results['step_ms']:.1f} ms per control step (query when due, physics, cameras).")
+    return "\n".join(lines)
+
+
+# -----------------------------------------------------------------------------
+# command line
+
+
+def _noise_seed(text: str) -> int | str:
+    if text == "recorded":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'recorded', got {text!r}") from None
+
+
+def parse_args(argv: Sequence[str] | None = None) -> Config:
+    d = Config()
+    p = argparse.ArgumentParser(description="Roll out a trained policy (or replay an episode) and report "
+                                            "sub-task success as in the Mobile ALOHA paper's Table 1.")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--sim", action="store_true", help="evaluate in the PyBullet sim")
+    where.add_argument("--robot", action="store_true", help="evaluate on the real robot (needs robot.py)")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--ckpt", metavar="FILE", help="checkpoint to evaluate, e.g. runs/NAME/policy_best.ckpt")
+    what.add_argument("--replay", metavar="FILE", help="replay this episode's actions open loop instead")
+    p.add_argument("--task", default=d.task, help="task (default: %(default)s)")
+    p.add_argument("--trials", type=int, default=d.trials, help="rollouts (default: %(default)s)")
+    chunking = p.add_mutually_exclusive_group()
+    chunking.add_argument("--query-every", type=int, default=d.query_every, metavar="Q",
+                          help="steps between policy queries (default: chunk size - base delay)")
+    chunking.add_argument("--temporal-ensemble", action="store_true",
+                          help="query every step and average the predictions for each step")
+    p.add_argument("--ensemble-m", type=float, default=d.ensemble_m, metavar="M",
+                   help="temporal ensembling weights exp(-M i), i = 0 for the oldest (default: %(default)s)")
+    p.add_argument("--base-delay", type=int, default=d.base_delay, metavar="D",
+                   help="take base actions D steps ahead in each chunk (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=d.seed, help="first scene seed; training seeds are skipped "
+                                                            "(default: %(default)s)")
+    p.add_argument("--max-steps", type=int, default=d.max_steps, metavar="T",
+                   help="steps per trial (default: the task's episode length)")
+    p.add_argument("--videos", type=int, default=d.videos, metavar="N",
+                   help="mp4s of the first N trials (default: %(default)s)")
+    p.add_argument("--out", default=d.out, metavar="DIR",
+                   help="output folder (default: <ckpt folder>/eval_<task>, or runs/replay_<task>)")
+    p.add_argument("--device", default=d.device, help="where the policy runs (default: %(default)s)")
+    p.add_argument("--warmup", type=int, default=d.warmup, help="untimed policy queries first "
+                                                                "(default: %(default)s)")
+    p.add_argument("--replay-noise-seed", type=_noise_seed, default=d.replay_noise_seed, metavar="N",
+                   help="base noise seed of replay i: N + i, or 'recorded' for the recording's own "
+                        "(default: fresh seeds, so the base errs differently)")
+    args = p.parse_args(argv)
+    if not args.robot and not args.ckpt and not args.replay:
+        p.error("give --ckpt FILE to evaluate a policy, or --replay FILE to replay an episode")
+    for name, low in (("trials", 1), ("max_steps", 1), ("videos", 0), ("warmup", 0), ("base_delay", 0)):
+        value = getattr(args, name)
+        if value is not None and value < low:
+            p.error(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+    return Config(**vars(args))
+
+
+def _evaluate(cfg: Config) -> int:
+    if cfg.replay:
+        results = replay_episode(cfg)
+    else:
+        from cotrain import CheckpointError, load_policy  # here: torch is only needed for a policy
+
+        try:
+            policy = load_policy(cfg.ckpt, cfg.device)
+        except CheckpointError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        if policy.task is not None and policy.task != cfg.task:
+            print(f"warning: {cfg.ckpt} was trained on {policy.task!r}, evaluating on {cfg.task!r}", file=sys.stderr)
+        try:
+            make_executor(policy, cfg)  # bad chunking settings: one line now, not after the warm-up
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        results = evaluate_policy(policy, cfg)
+    print(report(results))
+    print(f"\nwrote results.json, results.md and {_count(min(cfg.videos, cfg.trials), 'video')} to {cfg.out_dir}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    if cfg.robot:
+        print("error: evaluating on the real robot needs robot.py, which lands in the next issue; use --sim for now",
+              file=sys.stderr)
+        return 2
+    if cfg.task not in TASKS:
+        print(f"error: unknown task {cfg.task!r}: expected one of {', '.join(TASKS)}", file=sys.stderr)
+        return 2
+    try:
+        return _evaluate(cfg)
+    except (EpisodeError, OSError) as e:  # a bad replay file, an output folder that cannot be written
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,357 @@
+"""Tests for evaluate.py: chunk execution on hand-computed examples, the paper's success table, rollouts with a
+fake policy, open-loop replay of a teleop recording, and the CLI's errors."""
+
+import json
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import evaluate
+import teleop
+from episodes import Episode
+from evaluate import ChunkExecutor, Config, evaluate_policy, markdown_table, replay_noise_seeds, success_table
+from sim_env import SimEnv
+
+REPO = Path(__file__).resolve().parents[1]
+H, W = 24, 32
+
+
+def chunk_at(t: int, k: int = 4) -> np.ndarray:
+    """The chunk a query at step t returns: row j is 10 t + j for the 14 arm targets, 10 t + j + 0.5 for the base."""
+    chunk = np.repeat((10.0 * t + np.arange(k))[:, None], 16, axis=1)
+    chunk[:, 14:] += 0.5
+    return chunk
+
+
+def run(executor: ChunkExecutor, steps: int) -> tuple[list[int], list[float], list[float]]:
+    """Drive the executor as a rollout does; returns the query steps and each step's arm and base value."""
+    queries, arm, base = [], [], []
+    for t in range(steps):
+        if executor.needs_query(t):
+            queries.append(t)
+            executor.add(t, chunk_at(t, executor.chunk_size))
+        action = executor.action(t)
+        assert action.shape == (16,)
+        assert np.all(action[:14] == action[0]) and np.all(action[14:] == action[14])
+        arm.append(float(action[0]))
+        base.append(float(action[14]))
+    return queries, arm, base
+
+
+# -----------------------------------------------------------------------------
+# chunk execution
+
+
+def test_open_loop_query_every_q():
+    queries, arm, base = run(ChunkExecutor(4, query_every=2), 6)
+    assert queries == [0, 2, 4]
+    assert arm == [0, 1, 20, 21, 40, 41]
+    assert base == [0.5, 1.5, 20.5, 21.5, 40.5, 41.5]
+
+    queries, arm, base = run(ChunkExecutor(4), 6)  # default: the whole chunk open loop
+    assert queries == [0, 4]
+    assert arm == [0, 1, 2, 3, 40, 41]
+    assert base == [0.5, 1.5, 2.5, 3.5, 40.5, 41.5]
+
+
+def test_open_loop_with_base_delay():
+    # d = 1: arms chunk[:3], base chunk[1:4], so the effective chunk is 3 steps and the default q is 3
+    executor = ChunkExecutor(4, base_delay=1)
+    assert executor.horizon == 3 and executor.query_every == 3
+    queries, arm, base = run(executor, 6)
+    assert queries == [0, 3]
+    assert arm == [0, 1, 2, 30, 31, 32]
+    assert base == [1.5, 2.5, 3.5, 31.5, 32.5, 33.5]
+
+    queries, arm, base = run(ChunkExecutor(4, query_every=1, base_delay=2), 3)
+    assert queries == [0, 1, 2]
+    assert arm == [0, 10, 20]
+    assert base == [2.5, 12.5, 22.5]  # chunk[2] of each query's base
+
+
+# exp(-0.01 i) for i = 0 (oldest), 1, 2, 3
+W1, W2, W3 = 0.9900498337491681, 0.9801986733067553, 0.9704455335485082
+
+
+def test_temporal_ensembling_weights_the_oldest_most():
+    # the query at t' predicts 10 t' + (t - t') for step t; k = 4, so step t averages the queries t-3 .. t.
+    # t=1: (1 * 1 + W1 * 10) / (1 + W1) = 10.9004983 / 1.9900498 = 5.4775002
+    # t=2: (2 + 11 W1 + 20 W2) / (1 + W1 + W2) = 10.9400010
+    # t=3: (3 + 12 W1 + 21 W2 + 30 W3) / (1 + W1 + W2 + W3) = 16.3875032
+    # t=4: queries 1..4 predict 13, 22, 31, 40: 10 more than at t=3
+    executor = ChunkExecutor(4, temporal_ensemble=True)
+    assert executor.query_every == 1
+    queries, arm, base = run(executor, 5)
+    assert queries == [0, 1, 2, 3, 4]
+    expected = [0.0, 5.4775002, 10.9400010, 16.3875032, 26.3875032]
+    np.testing.assert_allclose(arm, expected, atol=1e-6)
+    np.testing.assert_allclose(base, np.add(expected, 0.5), atol=1e-6)
+    assert arm[1] < 5.5  # a plain mean would give 5.5: the older prediction (1) weighs more than the newer (10)
+    np.testing.assert_allclose((W1, W2, W3), np.exp(-0.01 * np.arange(1, 4)))
+
+    # m = 0 is the plain mean; a large m keeps almost only the oldest prediction
+    _, arm, _ = run(ChunkExecutor(4, temporal_ensemble=True, ensemble_m=0.0), 4)
+    assert arm == [0.0, 5.5, 11.0, 16.5]
+    _, arm, _ = run(ChunkExecutor(4, temporal_ensemble=True, ensemble_m=50.0), 4)
+    np.testing.assert_allclose(arm, [0, 1, 2, 3], atol=1e-9)
+
+
+def test_temporal_ensembling_with_base_delay():
+    # d = 1: effective chunks are 3 steps, so step t averages the queries t-2 .. t only (4 would be stale)
+    # arms: query t' gives 10 t' + (t - t'); base: chunk[t - t' + 1] = 10 t' + (t - t') + 1.5
+    # t=2: (2 + 11 W1 + 20 W2) / (1 + W1 + W2) = 10.9400010
+    # t=3: (12 + 21 W1 + 30 W2) / (1 + W1 + W2) = 20.9400010   (queries 1, 2, 3; the query at 0 ended at t=2)
+    queries, arm, base = run(ChunkExecutor(4, temporal_ensemble=True, base_delay=1), 5)
+    assert queries == [0, 1, 2, 3, 4]
+    expected = [0.0, 5.4775002, 10.9400010, 20.9400010, 30.9400010]
+    np.testing.assert_allclose(arm, expected, atol=1e-6)
+    np.testing.assert_allclose(base, np.add(expected, 1.5), atol=1e-6)
+
+
+def test_reset_starts_a_new_trial():
+    executor = ChunkExecutor(4, temporal_ensemble=True)
+    run(executor, 3)
+    executor.reset()
+    assert executor.needs_query(0)
+    assert run(executor, 2)[1] == pytest.approx([0.0, 5.4775002])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"chunk_size": 0}, "chunk_size"),
+    ({"chunk_size": 4, "base_delay": 4}, "base_delay must be in 0..3"),
+    ({"chunk_size": 4, "base_delay": -1}, "base_delay"),
+    ({"chunk_size": 4, "query_every": 0}, "query_every must be in 1..4"),
+    ({"chunk_size": 4, "query_every": 4, "base_delay": 1}, "query_every must be in 1..3"),
+    ({"chunk_size": 4, "query_every": 2, "temporal_ensemble": True}, "not both"),
+    ({"chunk_size": 4, "temporal_ensemble": True, "ensemble_m": float("nan")}, "ensemble_m"),
+])
+def test_bad_settings(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ChunkExecutor(**kwargs)
+
+
+def test_bad_chunks_and_steps():
+    executor = ChunkExecutor(4, query_every=2)
+    with pytest.raises(ValueError, match="no chunk covers step 0"):
+        executor.action(0)
+    for shape in ((3, 16), (4, 14), (16,)):
+        with pytest.raises(ValueError, match=r"shape \(4, 16\)"):
+            executor.add(0, np.zeros(shape))
+    executor.add(2, chunk_at(2))
+    with pytest.raises(ValueError, match="reset"):
+        executor.add(1, chunk_at(1))
+    with pytest.raises(ValueError, match="no chunk covers step 6"):
+        executor.action(6)
+
+
+# -----------------------------------------------------------------------------
+# the success table
+
+
+def records(stages: list[int], n_stages: int) -> list[dict]:
+    return [{"stage": s, "success": s == n_stages} for s in stages]
+
+
+def test_success_table_divides_by_attempts():
+    # stages reached [4, 2, 2, 0] of 4: a 3/4 (3 reached >= 1), b 3/3, c 1/3 (only the 4 gets past 2), d 1/1
+    table = success_table(records([4, 2, 2, 0], 4), ["a", "b", "c", "d"])
+    assert [(r["successes"], r["attempts"]) for r in table["stages"]] == [(3, 4), (3, 3), (1, 3), (1, 1)]
+    assert [r["rate"] for r in table["stages"]] == pytest.approx([0.75, 1.0, 1 / 3, 1.0])
+    assert table["whole_task"] == {"name": "whole task", "successes": 1, "attempts": 4, "rate": 0.25}
+    assert markdown_table(table) == ("| | a | b | c | d | *Whole task* |\n|---|---|---|---|---|---|\n"
+                                     "| success % | 75 (3/4) | 100 (3/3) | 33 (1/3) | 100 (1/1) | **25 (1/4)** |")
+    # the whole-task rate is the product of the sub-task rates
+    assert np.prod([r["rate"] for r in table["stages"]]) == pytest.approx(table["whole_task"]["rate"])
+
+
+def test_success_table_without_attempts_shows_a_dash():
+    table = success_table(records([1, 0], 3), ["a", "b", "c"])
+    assert [(r["successes"], r["attempts"], r["rate"]) for r in table["stages"]] == [(1, 2, 0.5), (0, 1, 0.0),
+                                                                                   (0, 0, None)]
+    assert markdown_table(table, "x").splitlines()[-1] == "| x | 50 (1/2) | 0 (0/1) | - | **0 (0/2)** |"
+
+
+# -----------------------------------------------------------------------------
+# rollouts with a fake policy
+
+
+class FakePolicy:
+    """cotrain.LoadedPolicy's interface. In the scene `expert_seed` each chunk repeats the scripted expert's next
+    action; elsewhere it holds still (so that trial fails at stage 0). `env` is set when evaluate builds it."""
+
+    kind, task, camera_names, image_size, chunk_size, step = "fake", "transfer_cube", ("cam_high", "cam_left_wrist"), \
+        (H, W), 4, 7
+
+    def __init__(self, data_seeds=(), expert_seed: int | None = None):
+        self.data_seeds, self.expert_seed = set(data_seeds), expert_seed
+        self.env: SimEnv | None = None
+        self.calls = 0
+
+    def act(self, images, qpos):
+        assert set(images) == set(self.camera_names) and qpos.shape == (14,)
+        assert all(img.shape == (H, W, 3) and img.dtype == np.uint8 for img in images.values())
+        self.calls += 1
+        action = self.env.expert() if self.env.seed == self.expert_seed else self.env.hold_action()
+        return np.tile(action, (self.chunk_size, 1))
+
+
+@pytest.fixture
+def policy(monkeypatch):
+    """A FakePolicy that sees the env evaluate.py builds for it."""
+    fake = FakePolicy(data_seeds={100000, 100002}, expert_seed=100001)
+
+    def make_env(*args, **kwargs):
+        fake.env = SimEnv(*args, **kwargs)
+        return fake.env
+
+    monkeypatch.setattr(evaluate, "SimEnv", make_env)
+    return fake
+
+
+def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
+    cfg = Config(sim=True, task="transfer_cube", trials=2, query_every=1, videos=1, max_steps=300, out=str(tmp_path))
+    results = evaluate_policy(policy, cfg)
+    assert policy.env.image_size == (H, W) and policy.env.camera_names == policy.camera_names
+
+    trials = results["trials"]
+    assert results["seeds"] == [100001, 100003] == [r["seed"] for r in trials]  # 100000 and 100002 trained on
+    assert results["skipped_training_seeds"] == [100002]
+    assert not set(results["seeds"]) & policy.data_seeds
+    # the expert's trial finishes all 4 stages and stops there; the held one stays at stage 0 for max_steps
+    assert [(r["stage"], r["success"]) for r in trials] == [(4, True), (0, False)]
+    assert 0 < trials[0]["length"] < 300 and trials[1]["length"] == 300
+    assert [(r["successes"], r["attempts"]) for r in results["stages"]] == [(1, 2), (1, 1), (1, 1), (1, 1)]
+    assert results["whole_task"]["rate"] == 0.5
+    assert results["mean_length"] == (trials[0]["length"] + 300) / 2
+    # one query per step (q = 1), plus the warm-up queries, which are not timed
+    assert results["latency"]["queries"] == trials[0]["length"] + 300 == policy.calls - cfg.warmup
+    assert results["latency"]["p50_ms"] <= results["latency"]["p95_ms"] and results["step_ms"] > 0
+
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["trials"] == trials and saved["policy"]["step"] == 7 and saved["execution"]["query_every"] == 1
+    assert saved["settings"]["task"] == "transfer_cube"
+    md = (tmp_path / "results.md").read_text()
+    assert "| step 7 | 50 (1/2) | 100 (1/1) | 100 (1/1) | 100 (1/1) | **50 (1/2)** |" in md
+
+    videos = sorted(tmp_path.glob("*.mp4"))
+    assert [v.name for v in videos] == ["trial_0_seed_100001.mp4"] == [trials[0]["video"]]
+    capture = cv2.VideoCapture(str(videos[0]))
+    ok, frame = capture.read()
+    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+    capture.release()
+    assert ok and frame.shape == (H, 2 * W, 3)  # the two cameras side by side
+    assert count == trials[0]["length"] + 1     # the first observation and one after each step
+
+
+def fake_cotrain(monkeypatch, policy):
+    """Stand in for cotrain.py: load_policy gives `policy` for an existing file, CheckpointError otherwise."""
+    module = types.ModuleType("cotrain")
+
+    class CheckpointError(ValueError):
+        pass
+
+    def load_policy(path, device="cpu"):
+        if not Path(path).is_file():
+            raise CheckpointError(f"{path}: no such checkpoint")
+        return policy
+
+    module.CheckpointError, module.load_policy = CheckpointError, load_policy
+    monkeypatch.setitem(sys.modules, "cotrain", module)
+
+
+def test_cli_with_a_checkpoint(policy, monkeypatch, tmp_path, capsys):
+    fake_cotrain(monkeypatch, policy)
+    ckpt = tmp_path / "run" / "policy_best.ckpt"
+    ckpt.parent.mkdir()
+    ckpt.write_bytes(b"weights")
+    policy.task = "insertion"  # trained on another task: allowed, with a warning
+    args = ["--ckpt", str(ckpt), "--sim", "--task", "transfer_cube", "--trials", "1", "--max-steps", "20",
+            "--videos", "0", "--temporal-ensemble", "--base-delay", "2"]
+    assert evaluate.main(args) == 0
+    out, err = capsys.readouterr()
+    assert "warning" in err and "'insertion'" in err
+    assert "temporal ensembling (m = 0.01), base delay 2" in out and "*Whole task*" in out
+    results = json.loads((tmp_path / "run" / "eval_transfer_cube" / "results.json").read_text())
+    assert results["checkpoint"] == str(ckpt) and results["trials"][0]["length"] == 20
+    assert results["execution"]["query_every"] == 1 and results["latency"]["queries"] == 20
+
+    assert evaluate.main([*args[:-2], "--base-delay", "4"]) == 2  # a delay as long as the chunk
+    assert "base_delay must be in 0..3" in capsys.readouterr().err
+
+    missing = tmp_path / "nope.ckpt"
+    assert evaluate.main(["--ckpt", str(missing), "--sim", "--task", "transfer_cube"]) == 1
+    err = capsys.readouterr().err
+    assert str(missing) in err and len(err.strip().splitlines()) == 1
+
+
+# -----------------------------------------------------------------------------
+# replay, and the command line
+
+
+def run_cli(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "evaluate.py", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=120)
+
+
+def error_lines(result: subprocess.CompletedProcess) -> list[str]:
+    """stderr without the banner pybullet's C code prints on import."""
+    return [line for line in result.stderr.strip().splitlines() if not line.startswith("pybullet build time")]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    """One mobile_handover episode recorded by the real teleop loop with the scripted expert, tiny images."""
+    out = tmp_path_factory.mktemp("data")
+    assert teleop.main(["--sim", "--task", "mobile_handover", "--episodes", "1", "--seed", "3", "--out", str(out),
+                        "--image-size", str(H), str(W)]) == 0
+    return out / "episode_0.hdf5"
+
+
+def test_replay_with_the_recorded_noise_reproduces_the_recording(recording, tmp_path):
+    with Episode(recording) as ep:
+        recorded = ep.attrs
+    assert recorded["success"] and recorded["seed"] == 3
+    result = run_cli("--sim", "--task", "mobile_handover", "--replay", recording, "--replay-noise-seed", "recorded",
+                     "--trials", "1", "--videos", "1", "--out", tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "Open-loop replay" in result.stdout and "**100 (1/1)**" in result.stdout
+    results = json.loads((tmp_path / "results.json").read_text())
+    trial = results["trials"][0]
+    assert (trial["seed"], trial["noise_seed"]) == (3, "recorded")
+    assert (trial["success"], trial["stage"]) == (recorded["success"], recorded["stage"])
+    assert results["recording"]["seed"] == 3 and (tmp_path / "results.md").exists()
+    assert (tmp_path / trial["video"]).stat().st_size > 0
+
+
+def test_replay_noise_seeds():
+    assert replay_noise_seeds(Config(trials=3, replay_noise_seed="recorded")) == [None, None, None]
+    assert replay_noise_seeds(Config(trials=3, replay_noise_seed=5)) == [5, 6, 7]
+    fresh = replay_noise_seeds(Config(trials=3, seed=1))
+    assert len(set(fresh)) == 3 and all(isinstance(s, int) for s in fresh)
+    assert fresh == replay_noise_seeds(Config(trials=3, seed=1)) != replay_noise_seeds(Config(trials=3, seed=2))
+
+
+def test_replay_errors_name_the_file(recording, tmp_path):
+    missing = tmp_path / "missing.hdf5"
+    for args, text in ((("--task", "mobile_handover", "--replay", missing), str(missing)),
+                       (("--task", "open_drawer", "--replay", recording), str(recording)),
+                       (("--task", "fly", "--replay", recording), "fly")):
+        result = run_cli("--sim", *args, "--out", tmp_path)
+        assert result.returncode in (1, 2), args
+        assert text in result.stderr and "Traceback" not in result.stderr, result.stderr
+        assert len(error_lines(result)) == 1, result.stderr
+    assert "mobile_handover" in run_cli("--sim", "--task", "open_drawer", "--replay", recording).stderr
+
+
+def test_cli_usage_errors():
+    result = run_cli("--robot", "--task", "transfer_cube")
+    assert result.returncode == 2 and "robot.py" in result.stderr
+    assert run_cli("--sim", "--task", "transfer_cube").returncode == 2  # neither --ckpt nor --replay
+    assert run_cli("--sim", "--ckpt", "a", "--replay", "b").returncode == 2  # both
+    assert run_cli("--sim", "--ckpt", "a", "--query-every", "2", "--temporal-ensemble").returncode == 2
+    assert run_cli("--sim", "--replay", "b", "--replay-noise-seed", "some").returncode == 2
