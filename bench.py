@@ -1,0 +1,196 @@
+"""Speed and memory benchmarks: training throughput and peak memory per preset, inference latency, data loading.
+
+A benchmark, not a test: numbers depend on the machine, so compare ratios on one machine. Each measurement
+runs in a fresh process so that its peak memory is its own.
+
+    python bench.py                                  # everything, defaults sized for a 2-core CPU
+    python bench.py --only train --presets tiny cpu --image-size 120 160 --steps 5
+    python bench.py --only infer --device cuda       # latency per query at 120x160 and 480x640
+    python bench.py --only data --data data/mobile_handover --workers 0 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from act import ACT, make_config
+from cotrain import EpisodeSet, Mixture, Pool, StepSampler, norm_stats, pick_device
+from episodes import CAMERA_NAMES, EpisodeWriter
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+
+
+def fake_batch(cfg, batch: int, size: tuple[int, int], device) -> dict:
+    g = torch.Generator().manual_seed(0)
+    return {"qpos": torch.randn(batch, cfg.state_dim, generator=g).to(device),
+            "images": torch.rand(batch, cfg.n_cameras, 3, *size, generator=g).to(device),
+            "action": torch.randn(batch, cfg.chunk_size, cfg.action_dim, generator=g).to(device),
+            "is_pad": torch.zeros(batch, cfg.chunk_size, dtype=torch.bool).to(device)}
+
+
+def sync(device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | None) -> dict:
+    """Median time of a full optimizer step (forward, L1 + KL, backward, AdamW) after a warm-up step."""
+    cfg = make_config(preset, **({"batch_size": batch} if batch else {}))
+    model = ACT(cfg).to(device).train()
+    opt = torch.optim.AdamW(model.param_groups())
+    data = fake_batch(cfg, cfg.batch_size, size, device)
+    times = []
+    for i in range(steps + 1):
+        sync(device)
+        t0 = time.perf_counter()
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            loss = model.loss(data)["loss"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sync(device)
+        if i:  # the first step allocates and warms up
+            times.append(time.perf_counter() - t0)
+    s = statistics.median(times)
+    peak = torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else peak_rss_mb()
+    return {"what": "train", "preset": preset, "image_size": list(size), "batch": cfg.batch_size, "bf16": bf16,
+            "s_per_step": s, "samples_per_s": cfg.batch_size / s, "peak_mb": peak,
+            "params_m": sum(p.numel() for p in model.parameters()) / 1e6}
+
+
+@torch.no_grad()
+def bench_infer(preset: str, size, reps: int, device, bf16: bool) -> dict:
+    """Latency of one query at batch 1 (the robot's case), median over reps after warm-up."""
+    cfg = make_config(preset)
+    model = ACT(cfg).to(device).eval()
+    data = fake_batch(cfg, 1, size, device)
+    times = []
+    for i in range(reps + 3):
+        sync(device)
+        t0 = time.perf_counter()
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            model.predict(data["images"], data["qpos"])
+        sync(device)
+        if i >= 3:
+            times.append(time.perf_counter() - t0)
+    return {"what": "infer", "preset": preset, "image_size": list(size), "bf16": bf16,
+            "ms_per_query": 1000 * statistics.median(times), "p95_ms": 1000 * float(np.percentile(times, 95))}
+
+
+def synthetic_episodes(folder: Path, n: int = 4, T: int = 200, size=(120, 160)) -> Path:
+    """Episodes with textured frames, so JPEG decoding costs what it costs on rendered images."""
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 255, (size[0] // 8, size[1] // 8, 3), dtype=np.uint8)
+    for _ in range(n):
+        with EpisodeWriter(folder, CAMERA_NAMES) as w:
+            for t in range(T):
+                img = np.kron(np.roll(base, t, axis=1), np.ones((8, 8, 1), np.uint8))
+                obs = {"qpos": rng.normal(size=14).astype(np.float32), "qvel": np.zeros(14, np.float32),
+                       "effort": np.zeros(14, np.float32), "images": {c: img for c in CAMERA_NAMES}}
+                w.add(obs, rng.normal(size=16))
+    return folder
+
+
+def bench_data(folder: str | None, workers: int, batches: int, batch: int, size) -> dict:
+    """Samples per second of the co-training data pipeline alone (decode, resize, normalize, collate)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        data = EpisodeSet([folder or synthetic_episodes(Path(tmp) / "eps")])
+        ds = Mixture(Pool(data, np.arange(len(data))), None, norm_stats(data), 45, size or
+                     data.images(0, 0)[0].shape[:2], seed=0, static_prob=0.0)
+        loader = torch.utils.data.DataLoader(ds, batch_size=batch, sampler=StepSampler(0, batches + 2, batch),
+                                             num_workers=workers)
+        it = iter(loader)
+        next(it), next(it)  # workers started and warm
+        t0 = time.perf_counter()
+        for _ in range(batches):
+            next(it)
+        s = time.perf_counter() - t0
+    return {"what": "data", "workers": workers, "batch": batch, "samples_per_s": batches * batch / s}
+
+
+def run_one(args) -> dict:
+    device = pick_device(args.device)
+    torch.set_num_threads(args.threads)
+    if args.one == "train":
+        return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, args.bf16, args.batch_size)
+    if args.one == "infer":
+        return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, args.bf16)
+    return bench_data(args.data, args.workers[0], args.batches, args.batch_size or 8,
+                      tuple(args.image_size) if args.image_size else None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--only", choices=["train", "infer", "data"], nargs="*", default=["train", "infer", "data"])
+    p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
+    p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
+                   help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")
+    p.add_argument("--steps", type=int, default=3, help="timed training steps per preset")
+    p.add_argument("--reps", type=int, default=10, help="timed inference queries per setting")
+    p.add_argument("--batch-size", type=int, default=None, help="training batch (default: the preset's)")
+    p.add_argument("--data", default=None, help="an episode folder for the data benchmark (default: synthetic)")
+    p.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    p.add_argument("--batches", type=int, default=20)
+    p.add_argument("--device", default="auto")
+    p.add_argument("--threads", type=int, default=torch.get_num_threads())
+    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object per measurement")
+    p.add_argument("--one", choices=["train", "infer", "data"], help=argparse.SUPPRESS)  # a child process
+    args = p.parse_args(argv)
+    if args.one:
+        print(json.dumps(run_one(args)))
+        return 0
+
+    jobs = []
+    size = args.image_size or [120, 160]
+    common = ["--device", args.device, "--threads", str(args.threads)] + (["--bf16"] if args.bf16 else [])
+    if "train" in args.only:
+        for preset in args.presets:
+            jobs.append(["--one", "train", "--presets", preset, "--image-size", *map(str, size),
+                         "--steps", str(args.steps)] + (["--batch-size", str(args.batch_size)] if args.batch_size
+                                                        else []))
+    if "infer" in args.only:
+        for preset in args.presets:
+            for hw in ((120, 160), (480, 640)):
+                jobs.append(["--one", "infer", "--presets", preset, "--image-size", *map(str, hw),
+                             "--reps", str(args.reps)])
+    if "data" in args.only:
+        for w in args.workers:
+            jobs.append(["--one", "data", "--workers", str(w), "--batches", str(args.batches)]
+                        + (["--data", args.data] if args.data else []) + ["--image-size", *map(str, size)])
+    for job in jobs:
+        res = subprocess.run([sys.executable, __file__, *job, *common], capture_output=True, text=True)
+        if res.returncode:
+            print(f"failed: {' '.join(job)}\n{res.stderr[-1500:]}", file=sys.stderr)
+            continue
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        if args.json:
+            print(json.dumps(r))
+        elif r["what"] == "train":
+            print(f"train  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch {r['batch']:<3} "
+                  f"{'bf16 ' if r['bf16'] else ''}{r['s_per_step']:.3f} s/step  {r['samples_per_s']:.1f} samples/s  "
+                  f"peak {r['peak_mb']:.0f} MB  ({r['params_m']:.1f} M params)")
+        elif r["what"] == "infer":
+            print(f"infer  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch 1  "
+                  f"{'bf16 ' if r['bf16'] else ''}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
+        else:
+            print(f"data   workers {r['workers']}  batch {r['batch']}  {r['samples_per_s']:.0f} samples/s")
+        sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

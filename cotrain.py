@@ -1,0 +1,555 @@
+"""Co-training: learn a mobile manipulation policy from a mobile task's episodes mixed with static ALOHA data.
+
+Each training sample comes from the static data with probability --static-prob (0.5 in the paper, 0 for no
+co-training) and otherwise from the mobile task, uniformly over the timesteps of the chosen pool. Static
+data get base action [0, 0]; every action is normalized with the mobile data's statistics alone; cameras
+the mobile data lacks (static ALOHA's cam_low) are dropped; validation uses held-out mobile episodes only.
+
+    python cotrain.py --mobile data/mobile_handover --static data/static --policy act --preset cpu \\
+        --steps 2000 --out runs/handover
+    python cotrain.py ... --pretrain-steps 1000     # static data only first, then mobile only (Table 4)
+    python cotrain.py ... --resume                  # continue runs/NAME/policy_last.ckpt
+    torchrun --nproc_per_node 2 cotrain.py ...      # data-parallel (gloo on CPU, nccl on GPU)
+
+Training counts steps, not epochs. The checkpoint holds the policy kind, its config, the weights, the
+normalization stats and the camera names (and, for --resume, the optimizer, the step and the RNG), as plain
+tensors and containers that `torch.load(weights_only=True)` reads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Dataset, Sampler
+from tqdm import tqdm
+
+from act import ACT, ACTConfig, make_config
+from episodes import Episode, EpisodeError, find_episodes
+
+# kind -> (model class, config class, config from a preset name); Diffusion and VINN join here
+POLICIES = {"act": (ACT, ACTConfig, make_config)}
+
+
+@dataclass
+class TrainConfig:
+    mobile: list[str] = field(default_factory=list)   # episode folders of the mobile task
+    static: list[str] = field(default_factory=list)   # static ALOHA episode folders to co-train with
+    static_prob: float = 0.5        # probability that a sample comes from the static data (0: no co-training)
+    pretrain_steps: int = 0         # if > 0: this many steps on static data only, then --steps on mobile only
+    policy: str = "act"             # policy kind
+    preset: str = "cpu"             # model preset: paper, cpu or tiny
+    steps: int = 2000               # optimizer steps (after pretraining)
+    batch_size: int | None = None   # samples per step and process (default: the preset's)
+    lr: float | None = None         # learning rate (default: the preset's)
+    lr_backbone: float | None = None  # backbone learning rate (default: the preset's)
+    image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
+    augment: bool = False           # random crop, small rotation and colour jitter, shared by all cameras
+    train_ratio: float = 0.9        # share of mobile episodes used for training; the rest validate
+    val_every: int = 200            # steps between validations (and checkpoints)
+    val_batches: int = 8            # batches per validation
+    backbone_weights: str | None = None  # local torchvision-format resnet18 state dict to start from
+    workers: int = 2                # data-loading worker processes (0: load in the training process)
+    device: str = "auto"            # auto, cpu, cuda or mps
+    bf16: bool = False              # bfloat16 autocast for the forward pass
+    seed: int = 0                   # seeds the split, the samples, the weights and dropout
+    out: str = "runs/act"           # run folder: checkpoints, log.jsonl, curves.png
+    resume: bool = False            # continue from <out>/policy_last.ckpt
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, damaged or of another kind; the message names the file."""
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Data: episodes, pools, the co-training mixture
+
+class EpisodeSet:
+    """The episodes of some folders: numeric arrays in memory, images read from the files on demand.
+
+    Files are opened lazily in each process (h5py handles do not survive a fork) and kept open, so a data
+    worker never reopens a file per sample.
+    """
+
+    def __init__(self, dirs: list[str], cameras: tuple[str, ...] | None = None):
+        self.paths = find_episodes(dirs)
+        self.qpos, self.action, self.seeds, self.tasks = [], [], [], []
+        for path in self.paths:
+            with Episode(path) as ep:
+                if cameras is None:
+                    cameras = tuple(c for c in ep.camera_names if c != "cam_low")
+                missing = [c for c in cameras if c not in ep.camera_names]
+                if missing:
+                    raise EpisodeError(f"{path}: lacks camera(s) {missing}; the mobile data has {list(cameras)}")
+                self.qpos.append(ep.qpos)
+                self.action.append(ep.action)
+                self.seeds.append(ep.attrs.get("seed"))
+                self.tasks.append(ep.attrs.get("task"))
+        self.cameras = cameras
+        self.lengths = np.array([len(q) for q in self.qpos])
+        self._open: tuple[int, dict[int, Episode]] = (-1, {})
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def images(self, i: int, t: int) -> list[np.ndarray]:
+        pid, files = self._open
+        if pid != os.getpid():
+            files = {}
+            self._open = (os.getpid(), files)
+        if i not in files:
+            files[i] = Episode(self.paths[i], self.cameras)
+        return [files[i].image(cam, t) for cam in self.cameras]
+
+    def __getstate__(self) -> dict:  # worker processes open their own files
+        return {**self.__dict__, "_open": (-1, {})}
+
+
+@dataclass
+class Pool:
+    """Some episodes of a set, sampled uniformly over their timesteps."""
+    data: EpisodeSet
+    episodes: np.ndarray
+
+    def __post_init__(self):
+        self.ends = np.cumsum(self.data.lengths[self.episodes])
+
+    @property
+    def steps(self) -> int:
+        return int(self.ends[-1]) if len(self.episodes) else 0
+
+    def locate(self, u: int) -> tuple[int, int]:
+        """Global timestep u in [0, steps) -> (episode index in the set, t)."""
+        k = int(np.searchsorted(self.ends, u, side="right"))
+        return int(self.episodes[k]), int(u - (self.ends[k] - self.data.lengths[self.episodes[k]]))
+
+
+def norm_stats(data: EpisodeSet) -> dict[str, np.ndarray]:
+    """Mean and std of qpos and action over every timestep, std floored at 0.01; min and max for diffusion."""
+    q, a = np.concatenate(data.qpos), np.concatenate(data.action)
+    return {"qpos_mean": q.mean(0), "qpos_std": np.maximum(q.std(0, ddof=1), 1e-2),
+            "action_mean": a.mean(0), "action_std": np.maximum(a.std(0, ddof=1), 1e-2),
+            "action_min": a.min(0) - 1e-4, "action_max": a.max(0) + 1e-4}
+
+
+def augment_images(images: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
+    """A 95% random crop resized back, a rotation within 5 degrees and colour jitter, the same for every camera."""
+    h, w = images[0].shape[:2]
+    scale = 1 / 0.95
+    cx, cy = w / 2 + rng.uniform(-0.025, 0.025) * w, h / 2 + rng.uniform(-0.025, 0.025) * h
+    M = cv2.getRotationMatrix2D((cx, cy), rng.uniform(-5, 5), scale)
+    M[:, 2] += (w / 2 - cx, h / 2 - cy)
+    brightness, contrast, saturation = rng.uniform(0.7, 1.3), rng.uniform(0.6, 1.4), rng.uniform(0.5, 1.5)
+    out = []
+    for img in images:
+        x = cv2.warpAffine(img, M, (w, h), borderMode=cv2.BORDER_REFLECT).astype(np.float32) * brightness
+        x = (x - x.mean()) * contrast + x.mean()
+        grey = x.mean(axis=2, keepdims=True)
+        out.append(np.clip((x - grey) * saturation + grey, 0, 255).astype(np.uint8))
+    return out
+
+
+class Mixture(Dataset):
+    """Sample number n -> one training item, drawn from a generator seeded by (seed, n).
+
+    Tying every random choice to the sample's number makes the data stream a function of the step: resuming,
+    or changing the number of workers, replays exactly the same batches.
+    """
+
+    def __init__(self, mobile: Pool, static: Pool | None, stats: dict, chunk_size: int, image_size, seed: int,
+                 static_prob, augment: bool = False):
+        self.mobile, self.static = mobile, static
+        self.stats = {k: v.astype(np.float32) for k, v in stats.items()}
+        self.chunk_size, self.image_size, self.seed, self.augment = chunk_size, tuple(image_size), seed, augment
+        self.static_prob = static_prob  # a float, or a function of the sample number (pretraining schedules)
+
+    def __len__(self) -> int:
+        return 2 ** 62  # sample numbers come from StepSampler, not from this length
+
+    def __getitem__(self, n: int) -> dict:
+        rng = np.random.default_rng([self.seed, n])
+        p = self.static_prob(n) if callable(self.static_prob) else self.static_prob
+        use_static = self.static is not None and rng.random() < p
+        pool = self.static if use_static else self.mobile
+        i, t = pool.locate(int(rng.integers(pool.steps)))
+        data = pool.data
+        action = data.action[i][t:t + self.chunk_size].copy()
+        if use_static:
+            action[:, 14:] = 0.0  # static ALOHA has no base: its base action is zero
+        pad = self.chunk_size - len(action)
+        is_pad = np.zeros(self.chunk_size, dtype=bool)
+        if pad:
+            is_pad[-pad:] = True
+            action = np.concatenate([action, np.zeros((pad, action.shape[1]), np.float32)])
+        images = [img if img.shape[:2] == self.image_size else
+                  cv2.resize(img, self.image_size[::-1], interpolation=cv2.INTER_AREA)
+                  for img in data.images(i, t)]
+        if self.augment:
+            images = augment_images(images, rng)
+        s = self.stats
+        action = (action - s["action_mean"]) / s["action_std"]
+        action[is_pad] = 0.0
+        return {
+            "qpos": torch.from_numpy((data.qpos[i][t] - s["qpos_mean"]) / s["qpos_std"]),
+            "images": torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0),
+            "action": torch.from_numpy(action),
+            "is_pad": torch.from_numpy(is_pad),
+            "is_static": torch.tensor(use_static),
+        }
+
+
+class StepSampler(Sampler):
+    """Sample numbers for steps [start, stop): this process's `batch` consecutive numbers of each step."""
+
+    def __init__(self, start: int, stop: int, batch: int, rank: int = 0, world: int = 1):
+        self.start, self.stop, self.batch, self.rank, self.world = start, stop, batch, rank, world
+
+    def __iter__(self):
+        for step in range(self.start, self.stop):
+            first = (step * self.world + self.rank) * self.batch
+            yield from range(first, first + self.batch)
+
+    def __len__(self) -> int:
+        return (self.stop - self.start) * self.batch
+
+
+def split_episodes(n: int, train_ratio: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A seeded split of the mobile episodes; at least one validates when there are two or more."""
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = 0 if n < 2 else min(n - 1, max(1, round((1 - train_ratio) * n)))
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Checkpoints
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Write to a temporary file, then rename: a crash never leaves half a checkpoint under the real name."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: str | Path, kind: str | None = None) -> dict:
+    """Load a checkpoint as plain data (weights_only) and check that it is one, of the expected kind."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many kinds for a damaged file
+        raise CheckpointError(f"{path}: not a readable checkpoint ({' '.join(str(e).split())[:200]})") from None
+    if not isinstance(ckpt, dict) or not {"kind", "config", "model", "stats", "camera_names"} <= set(ckpt):
+        raise CheckpointError(f"{path}: not a policy checkpoint of this project (missing kind/config/model/stats)")
+    if ckpt["kind"] not in POLICIES:
+        raise CheckpointError(f"{path}: policy kind {ckpt['kind']!r} is unknown; expected one of {list(POLICIES)}")
+    if kind is not None and ckpt["kind"] != kind:
+        raise CheckpointError(f"{path}: holds a {ckpt['kind']!r} policy, not {kind!r}")
+    return ckpt
+
+
+def build_policy(ckpt: dict) -> torch.nn.Module:
+    model_cls, config_cls, _ = POLICIES[ckpt["kind"]]
+    model = model_cls(config_cls(**ckpt["config"]))
+    model.load_state_dict(ckpt["model"])
+    return model
+
+
+class WithLoss(torch.nn.Module):
+    """The policy's loss as forward(), so DistributedDataParallel sees the pass and averages the gradients."""
+
+    def __init__(self, policy: torch.nn.Module):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, batch: dict) -> dict:
+        return self.policy.loss(batch)
+
+
+class LoadedPolicy:
+    """A trained policy ready to act: raw images and qpos in, an action chunk in real units out."""
+
+    def __init__(self, path: str | Path, device: str = "cpu"):
+        ckpt = read_checkpoint(path)
+        self.path, self.kind, self.device = Path(path), ckpt["kind"], pick_device(device)
+        try:
+            self.model = build_policy(ckpt).to(self.device).eval()
+        except (RuntimeError, TypeError, KeyError) as e:
+            raise CheckpointError(f"{path}: weights do not fit the {self.kind} config ({e})") from None
+        self.camera_names = tuple(ckpt["camera_names"])
+        self.image_size = tuple(ckpt["image_size"])
+        self.chunk_size = int(ckpt["config"]["chunk_size"])
+        self.task = ckpt.get("task")
+        self.data_seeds = {int(s) for s in ckpt.get("data_seeds", [])}
+        self.step = int(ckpt.get("step", 0))
+        self.stats = {k: v.numpy() for k, v in ckpt["stats"].items()}
+
+    @torch.no_grad()
+    def act(self, images: dict[str, np.ndarray], qpos: np.ndarray) -> np.ndarray:
+        s = self.stats
+        frames = [images[cam] if images[cam].shape[:2] == self.image_size else
+                  cv2.resize(images[cam], self.image_size[::-1], interpolation=cv2.INTER_AREA)
+                  for cam in self.camera_names]
+        x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div_(255.0)[None].to(self.device)
+        q = torch.from_numpy(((qpos - s["qpos_mean"]) / s["qpos_std"]).astype(np.float32))[None].to(self.device)
+        chunk = self.model.predict(x, q)[0].float().cpu().numpy()
+        return chunk * s["action_std"] + s["action_mean"]
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> LoadedPolicy:
+    return LoadedPolicy(path, device)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Training
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        return torch.device("mps" if torch.backends.mps.is_available() else "cpu")
+    if name not in ("cpu", "cuda", "mps"):
+        raise ValueError(f"--device must be auto, cpu, cuda or mps, got {name!r}")
+    if name == "cuda":
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+    return torch.device(name)
+
+
+def plot_curves(log: list[dict], out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    train = [r for r in log if "loss" in r]
+    val = [r for r in log if "val_loss" in r]
+    for key in ("loss", "l1"):
+        ax[0].plot([r["step"] for r in train], [r[key] for r in train], label=f"train {key}")
+    ax[0].plot([r["step"] for r in val], [r["val_loss"] for r in val], "o-", label="val loss")
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("step")
+    ax[0].legend()
+    ax[1].plot([r["step"] for r in train], [r["kl"] for r in train], label="train kl")
+    ax[1].set_xlabel("step")
+    ax[1].legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Train a policy as configured; returns a summary (best validation loss, paths, speed)."""
+    ddp = "RANK" in os.environ
+    rank, world = (int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])) if ddp else (0, 1)
+    device = pick_device(cfg.device)
+    if ddp:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+    try:
+        return _train(cfg, device, rank, world)
+    finally:
+        if ddp:
+            dist.destroy_process_group()
+
+
+def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dict:
+    out = Path(cfg.out)
+    master = rank == 0
+    if not cfg.mobile:
+        raise ValueError("--mobile needs at least one episode folder")
+    if cfg.policy not in POLICIES:
+        raise ValueError(f"unknown --policy {cfg.policy!r}: expected one of {list(POLICIES)}")
+    if not 0.0 <= cfg.static_prob <= 1.0:
+        raise ValueError(f"--static-prob must be within [0, 1], got {cfg.static_prob}")
+
+    resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
+    mobile = EpisodeSet(cfg.mobile)
+    static = EpisodeSet(cfg.static, mobile.cameras) if cfg.static else None
+    stats = norm_stats(mobile)  # the mobile task's statistics alone
+    train_eps, val_eps = split_episodes(len(mobile), cfg.train_ratio, cfg.seed)
+    image_size = tuple(cfg.image_size or mobile_image_size(mobile))
+
+    model_cls, config_cls, config_from_preset = POLICIES[cfg.policy]
+    overrides = {k: v for k, v in (("lr", cfg.lr), ("lr_backbone", cfg.lr_backbone),
+                                   ("batch_size", cfg.batch_size)) if v is not None}
+    model_cfg = (config_cls(**resume["config"]) if resume else
+                 config_from_preset(cfg.preset, n_cameras=len(mobile.cameras), **overrides))
+    torch.manual_seed(cfg.seed)
+    model = model_cls(model_cfg)
+    if cfg.backbone_weights and not resume:
+        model.load_backbone(cfg.backbone_weights)
+    model.to(device)
+    optimizer = torch.optim.AdamW(model.param_groups(), fused=device.type in ("cpu", "cuda"))
+    step, best, log = 0, math.inf, []
+    if resume:
+        model.load_state_dict(resume["model"])
+        optimizer.load_state_dict(resume["optimizer"])
+        step, best = int(resume["step"]), float(resume["best_val"])
+        torch.set_rng_state(resume["rng"])
+        stats = {k: v.numpy() for k, v in resume["stats"].items()}
+        if (out / "log.jsonl").exists():
+            log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if line.strip()]
+            log = [r for r in log if r["step"] <= step]
+    net = WithLoss(model)
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(net)
+
+    total = cfg.pretrain_steps + cfg.steps
+    B = model_cfg.batch_size
+    per_step = B * world
+
+    def static_prob(n: int) -> float:  # the pretraining schedule, by sample number
+        if cfg.pretrain_steps:
+            return 1.0 if n // per_step < cfg.pretrain_steps else 0.0
+        return cfg.static_prob
+
+    if cfg.pretrain_steps and static is None:
+        raise ValueError("--pretrain-steps needs --static data")
+    train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
+                        stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, cfg.augment)
+    loader = DataLoader(train_set, batch_size=B, sampler=StepSampler(step, total, B, rank, world),
+                        num_workers=cfg.workers, prefetch_factor=4 if cfg.workers else None,
+                        generator=torch.Generator().manual_seed(cfg.seed))  # leaves the global RNG to dropout
+    val_set = Mixture(Pool(mobile, val_eps), None, stats, model_cfg.chunk_size, image_size, cfg.seed + 1, 0.0) \
+        if len(val_eps) else None
+
+    @torch.no_grad()
+    def validate() -> float:
+        model.eval()
+        losses = []
+        for k in range(cfg.val_batches):
+            batch = torch.utils.data.default_collate([val_set[k * B + i] for i in range(B)])
+            batch = {key: v.to(device) for key, v in batch.items()}
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                losses.append(float(model.loss(batch)["loss"]))
+        model.train()
+        return float(np.mean(losses))
+
+    def checkpoint(name: str) -> None:
+        save_checkpoint(out / name, {
+            "kind": cfg.policy, "config": dataclasses.asdict(model_cfg), "model": model.state_dict(),
+            "stats": {k: torch.from_numpy(np.asarray(v, np.float32)) for k, v in stats.items()},
+            "camera_names": list(mobile.cameras), "image_size": list(image_size),
+            "task": next((t for t in mobile.tasks if t), None),
+            "data_seeds": sorted({int(s) for s in mobile.seeds if s is not None}),
+            "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
+            "step": step, "best_val": best, "optimizer": optimizer.state_dict(), "rng": torch.get_rng_state(),
+        })
+
+    if master:
+        out.mkdir(parents=True, exist_ok=True)
+        print(f"{len(mobile)} mobile episodes ({len(train_eps)} train, {len(val_eps)} val)"
+              + (f", {len(static)} static episodes, static prob {cfg.static_prob}" if static else ", no co-training")
+              + f"; cameras {list(mobile.cameras)} at {image_size[0]}x{image_size[1]}; {cfg.policy} "
+              f"preset {cfg.preset}, batch {B} x {world} process(es), {device}", file=sys.stderr)
+    model.train()
+    bar = tqdm(total=total, initial=step, desc=out.name, disable=not master, dynamic_ncols=True)
+    t_last, n_last = time.perf_counter(), step
+    logf = open(out / "log.jsonl", "w") if master else None  # noqa: SIM115 (rewritten up to the resumed step)
+    try:
+        for r in log:
+            logf.write(json.dumps(r) + "\n")
+        for batch in loader:
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                losses = net(batch)
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            optimizer.step()
+            step += 1
+            if not master:
+                continue
+            row = {"step": step, **{k: float(v.detach()) for k, v in losses.items()},
+                   "static_frac": float(batch["is_static"].float().mean())}
+            now = time.perf_counter()
+            if step % 10 == 0 or step == total:
+                row["samples_per_s"] = (step - n_last) * per_step / (now - t_last)
+                t_last, n_last = now, step
+                bar.set_postfix(loss=f"{row['loss']:.3f}", samples_s=f"{row['samples_per_s']:.1f}", refresh=False)
+            bar.update(1)
+            if step % cfg.val_every == 0 or step == total:
+                if val_set is not None:
+                    row["val_loss"] = validate()
+                    if row["val_loss"] < best:
+                        best = row["val_loss"]
+                        checkpoint("policy_best.ckpt")
+                checkpoint("policy_last.ckpt")
+                if val_set is None:
+                    checkpoint("policy_best.ckpt")
+            log.append(row)
+            logf.write(json.dumps(row) + "\n")
+            logf.flush()
+        if master:
+            plot_curves(log, out / "curves.png")
+    finally:
+        bar.close()
+        if logf:
+            logf.close()
+    return {"best_val": best, "step": step, "out": str(out)}
+
+
+def mobile_image_size(data: EpisodeSet) -> tuple[int, int]:
+    return tuple(data.images(0, 0)[0].shape[:2])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Command line
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    d = TrainConfig()
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--mobile", nargs="+", required=True, metavar="DIR", help="episode folders of the mobile task")
+    p.add_argument("--static", nargs="*", default=[], metavar="DIR", help="static ALOHA episode folders")
+    p.add_argument("--static-prob", type=float, default=d.static_prob)
+    p.add_argument("--pretrain-steps", type=int, default=d.pretrain_steps)
+    p.add_argument("--policy", default=d.policy, choices=list(POLICIES))
+    p.add_argument("--preset", default=d.preset)
+    p.add_argument("--steps", type=int, default=d.steps)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--lr-backbone", type=float, default=d.lr_backbone)
+    p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"))
+    p.add_argument("--augment", action="store_true")
+    p.add_argument("--train-ratio", type=float, default=d.train_ratio)
+    p.add_argument("--val-every", type=int, default=d.val_every)
+    p.add_argument("--val-batches", type=int, default=d.val_batches)
+    p.add_argument("--backbone-weights", default=d.backbone_weights, metavar="PATH")
+    p.add_argument("--workers", type=int, default=d.workers)
+    p.add_argument("--device", default=d.device)
+    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", default=d.out)
+    p.add_argument("--resume", action="store_true")
+    args = p.parse_args(argv)
+    if args.image_size is not None:
+        args.image_size = tuple(args.image_size)
+    return TrainConfig(**vars(args))
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    try:
+        summary = train(cfg)
+    except (EpisodeError, CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if "RANK" not in os.environ or os.environ["RANK"] == "0":
+        print(f"done: step {summary['step']}, best validation loss {summary['best_val']:.4f}, "
+              f"checkpoints in {summary['out']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

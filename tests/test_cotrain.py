@@ -1,0 +1,202 @@
+"""Co-training: datasets, the mixture sampler, normalization, checkpoints, resume, learning, DDP, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+import cotrain
+from cotrain import CheckpointError, EpisodeSet, Mixture, Pool, StepSampler, TrainConfig, norm_stats, train
+from episodes import EpisodeError, EpisodeWriter
+
+ROOT = Path(__file__).resolve().parents[1]
+H, W = 24, 32
+
+
+def write_episodes(folder: Path, n: int, T: int, *, base: bool, offset: float, seed0: int = 0,
+                   cameras=("cam_high", "cam_left_wrist", "cam_right_wrist"), task: str = "synthetic") -> Path:
+    """n small episodes whose values are easy to tell apart: qpos and arm actions near `offset`."""
+    rng = np.random.default_rng(seed0)
+    for i in range(n):
+        with EpisodeWriter(folder, cameras, attrs={"task": task, "seed": seed0 + i}) as w:
+            phase = rng.uniform(0, 6)
+            for t in range(T):
+                s = np.sin(phase + 0.2 * t + np.arange(14) * 0.3)
+                obs = {"qpos": (offset + 0.5 * s).astype(np.float32), "qvel": np.zeros(14, np.float32),
+                       "effort": np.zeros(14, np.float32),
+                       "images": {c: np.full((H, W, 3), (40 * t + 17 * k) % 255, np.uint8)
+                                  for k, c in enumerate(cameras)}}
+                action = np.concatenate([offset + 0.5 * np.sin(phase + 0.2 * (t + 1) + np.arange(14) * 0.3),
+                                         [0.3 + 0.1 * s[0], 0.2 * s[1]] if base else [0.0, 0.0]])
+                w.add(obs, action)
+        if not base:  # static ALOHA files have no /base_action at all
+            with h5py.File(w.path, "a") as f:
+                del f["base_action"]
+    return folder
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    mobile = write_episodes(root / "mobile", 4, 30, base=True, offset=0.0, seed0=100, task="mobile_synthetic")
+    static = write_episodes(root / "static", 3, 40, base=False, offset=5.0, seed0=900,
+                            cameras=("cam_high", "cam_left_wrist", "cam_low", "cam_right_wrist"))
+    return {"mobile": str(mobile), "static": str(static)}
+
+
+def tiny_cfg(data, out, **kw) -> TrainConfig:
+    base = dict(mobile=[data["mobile"]], static=[data["static"]], preset="tiny", steps=6, val_every=3,
+                val_batches=2, workers=0, device="cpu", out=str(out))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_static_fraction_matches_static_prob_and_static_base_is_zero(data):
+    mobile, static = EpisodeSet([data["mobile"]]), None
+    static = EpisodeSet([data["static"]], mobile.cameras)
+    assert static.cameras == mobile.cameras  # cam_low dropped
+    stats = norm_stats(mobile)
+    for p in (0.0, 0.3, 0.5, 1.0):
+        ds = Mixture(Pool(mobile, np.arange(4)), Pool(static, np.arange(3)), stats, 10, (H, W), seed=0,
+                     static_prob=p)
+        items = [ds[n] for n in range(400)]
+        frac = np.mean([bool(it["is_static"]) for it in items])
+        assert abs(frac - p) < 0.06, (p, frac)
+        for it in items:
+            if it["is_static"]:
+                # unnormalize: the base dims are exactly zero where not padding
+                a = it["action"].numpy() * stats["action_std"] + stats["action_mean"]
+                assert np.allclose(a[~it["is_pad"].numpy(), 14:], 0.0, atol=1e-5)
+            assert it["images"].shape == (3, 3, H, W)
+            assert it["images"].dtype == torch.float32 and float(it["images"].max()) <= 1.0
+
+
+def test_stats_come_from_mobile_data_only(data, tmp_path):
+    mobile = EpisodeSet([data["mobile"]])
+    stats = norm_stats(mobile)
+    q = np.concatenate(mobile.qpos)
+    np.testing.assert_allclose(stats["qpos_mean"], q.mean(0), rtol=1e-5, atol=1e-6)
+    assert abs(stats["qpos_mean"]).max() < 1.0  # static data sit near 5.0: they did not leak in
+    train(tiny_cfg(data, tmp_path, steps=3, val_every=3))
+    ckpt = torch.load(tmp_path / "policy_last.ckpt", weights_only=True)
+    np.testing.assert_allclose(ckpt["stats"]["qpos_mean"].numpy(), stats["qpos_mean"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ckpt["stats"]["action_std"].numpy(), stats["action_std"], rtol=1e-5)
+    assert ckpt["camera_names"] == ["cam_high", "cam_left_wrist", "cam_right_wrist"]
+    assert ckpt["task"] == "mobile_synthetic" and ckpt["data_seeds"] == [100, 101, 102, 103]
+
+
+def test_sampler_is_a_function_of_the_step():
+    s = list(StepSampler(2, 4, batch=3, rank=1, world=2))
+    # step 2 of rank 1 of 2 with batch 3: sample numbers (2*2+1)*3 ...
+    assert s == [15, 16, 17, 21, 22, 23]
+
+
+def test_split_is_on_mobile_episodes_only():
+    train_eps, val_eps = cotrain.split_episodes(10, 0.9, seed=0)
+    assert len(val_eps) == 1 and len(train_eps) == 9 and not set(train_eps) & set(val_eps)
+    assert cotrain.split_episodes(1, 0.9, 0)[1].size == 0
+
+
+def test_checkpoint_round_trip_weights_only(data, tmp_path):
+    train(tiny_cfg(data, tmp_path, steps=3, val_every=3))
+    for name in ("policy_best.ckpt", "policy_last.ckpt"):
+        ckpt = torch.load(tmp_path / name, weights_only=True)
+        assert ckpt["kind"] == "act" and ckpt["step"] == 3
+    policy = cotrain.load_policy(tmp_path / "policy_last.ckpt")
+    model = cotrain.build_policy(torch.load(tmp_path / "policy_last.ckpt", weights_only=True)).eval()
+    for a, b in zip(policy.model.state_dict().values(), model.state_dict().values(), strict=True):
+        torch.testing.assert_close(a, b)
+    images = {c: np.full((H, W, 3), 90, np.uint8) for c in policy.camera_names}
+    chunk = policy.act(images, np.zeros(14, np.float32))
+    assert chunk.shape == (policy.chunk_size, 16) and np.all(np.isfinite(chunk))
+    assert (tmp_path / "log.jsonl").exists() and (tmp_path / "curves.png").exists()
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_resume_gives_the_same_next_losses(data, tmp_path):
+    full = tmp_path / "full"
+    train(tiny_cfg(data, full, steps=8, val_every=4, augment=True))
+    part = tmp_path / "part"
+    train(tiny_cfg(data, part, steps=4, val_every=4, augment=True))
+    train(tiny_cfg(data, part, steps=8, val_every=4, augment=True, resume=True))
+
+    def losses(folder):
+        rows = [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
+        return [r["loss"] for r in rows]
+
+    a, b = losses(full), losses(part)
+    assert len(a) == len(b) == 8
+    np.testing.assert_allclose(a, b, rtol=1e-5)
+
+
+def test_tiny_act_overfits_two_short_episodes(tmp_path):
+    folder = write_episodes(tmp_path / "two", 2, 12, base=True, offset=0.0)
+    cfg = TrainConfig(mobile=[str(folder)], preset="tiny", steps=250, val_every=250, val_batches=1,
+                      train_ratio=1.0, workers=0, device="cpu", lr=1e-3, lr_backbone=1e-3, out=str(tmp_path / "run"))
+    train(cfg)
+    rows = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    first, last = np.mean([r["l1"] for r in rows[:10]]), np.mean([r["l1"] for r in rows[-10:]])
+    assert last < 0.2 and last < 0.3 * first, (first, last)
+
+
+def test_pretrain_steps_use_static_then_mobile(data, tmp_path):
+    train(tiny_cfg(data, tmp_path, steps=3, pretrain_steps=3, val_every=3))
+    rows = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [r["static_frac"] for r in rows] == [1.0] * 3 + [0.0] * 3
+
+
+def test_bad_input_names_the_file(data, tmp_path):
+    with pytest.raises(EpisodeError, match="missing"):
+        train(tiny_cfg(data, tmp_path / "a", mobile=[str(tmp_path / "missing")]))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(EpisodeError, match="empty"):
+        train(tiny_cfg(data, tmp_path / "b", mobile=[str(tmp_path / "empty")]))
+    # an episode whose /action has another width
+    odd = write_episodes(tmp_path / "odd", 1, 10, base=True, offset=0.0)
+    with h5py.File(odd / "episode_0.hdf5", "a") as f:
+        del f["action"]
+        f["action"] = np.zeros((10, 12), np.float32)
+    with pytest.raises(EpisodeError, match="episode_0.hdf5.*action"):
+        train(tiny_cfg(data, tmp_path / "c", mobile=[data["mobile"], str(odd)]))
+    # a static folder without the mobile data's cameras
+    one_cam = write_episodes(tmp_path / "one_cam", 1, 10, base=False, offset=5.0, cameras=("cam_high",))
+    with pytest.raises(EpisodeError, match="cam_left_wrist"):
+        train(tiny_cfg(data, tmp_path / "d", static=[str(one_cam)]))
+    # checkpoints: corrupted, of another kind, not one at all
+    bad = tmp_path / "bad.ckpt"
+    bad.write_bytes(b"\x00not a checkpoint" * 10)
+    with pytest.raises(CheckpointError, match="bad.ckpt"):
+        cotrain.load_policy(bad)
+    run = tmp_path / "e"
+    train(tiny_cfg(data, run, steps=3, val_every=3))
+    ckpt = torch.load(run / "policy_last.ckpt", weights_only=True)
+    ckpt["kind"] = "diffusion"
+    torch.save(ckpt, tmp_path / "other.ckpt")
+    with pytest.raises(CheckpointError, match="other.ckpt.*diffusion"):
+        cotrain.load_policy(tmp_path / "other.ckpt")
+    with pytest.raises(CheckpointError, match="nothing.ckpt"):
+        cotrain.load_policy(tmp_path / "nothing.ckpt")
+    out = subprocess.run([sys.executable, "cotrain.py", "--mobile", str(tmp_path / "missing"), "--preset", "tiny",
+                          "--out", str(tmp_path / "f")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1 and "missing" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_torchrun_two_cpu_processes_write_one_checkpoint(data, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "cotrain.py",
+           "--mobile", data["mobile"], "--static", data["static"], "--preset", "tiny", "--steps", "4",
+           "--val-every", "4", "--val-batches", "1", "--workers", "0", "--device", "cpu", "--out", str(out)]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert sorted(p.name for p in out.iterdir() if p.suffix == ".ckpt") == ["policy_best.ckpt", "policy_last.ckpt"]
+    ckpt = torch.load(out / "policy_last.ckpt", weights_only=True)
+    assert ckpt["step"] == 4
+    rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert len(rows) == 4  # one log, written by rank 0
