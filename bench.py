@@ -50,7 +50,7 @@ def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | 
     """Median time of a full optimizer step (forward, L1 + KL, backward, AdamW) after a warm-up step."""
     cfg = make_config(preset, **({"batch_size": batch} if batch else {}))
     model = ACT(cfg).to(device).train()
-    opt = torch.optim.AdamW(model.param_groups())
+    opt = torch.optim.AdamW(model.param_groups(), fused=device.type in ("cpu", "cuda"))  # as cotrain.py
     data = fake_batch(cfg, cfg.batch_size, size, device)
     times = []
     for i in range(steps + 1):

@@ -54,6 +54,7 @@ class TrainConfig:
     batch_size: int | None = None   # samples per step and process (default: the preset's)
     lr: float | None = None         # learning rate (default: the preset's)
     lr_backbone: float | None = None  # backbone learning rate (default: the preset's)
+    shared_backbone: bool = False   # one ResNet18 for all cameras instead of one per camera (faster on a CPU)
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
     augment: bool = False           # random crop, small rotation and colour jitter, shared by all cameras
     train_ratio: float = 0.9        # share of mobile episodes used for training; the rest validate
@@ -207,6 +208,17 @@ class Mixture(Dataset):
             "is_pad": torch.from_numpy(is_pad),
             "is_static": torch.tensor(use_static),
         }
+
+
+@dataclass
+class StaticSchedule:
+    """Pretraining (the paper's Table 4): static data only for the first `samples` samples, then mobile only.
+
+    A class rather than a closure so that data workers started by spawning (macOS) can unpickle it."""
+    samples: int
+
+    def __call__(self, n: int) -> float:
+        return 1.0 if n < self.samples else 0.0
 
 
 class StepSampler(Sampler):
@@ -384,6 +396,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     model_cls, config_cls, config_from_preset = POLICIES[cfg.policy]
     overrides = {k: v for k, v in (("lr", cfg.lr), ("lr_backbone", cfg.lr_backbone),
                                    ("batch_size", cfg.batch_size)) if v is not None}
+    if cfg.shared_backbone:
+        overrides["shared_backbone"] = True
     model_cfg = (config_cls(**resume["config"]) if resume else
                  config_from_preset(cfg.preset, n_cameras=len(mobile.cameras), **overrides))
     torch.manual_seed(cfg.seed)
@@ -410,13 +424,9 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     B = model_cfg.batch_size
     per_step = B * world
 
-    def static_prob(n: int) -> float:  # the pretraining schedule, by sample number
-        if cfg.pretrain_steps:
-            return 1.0 if n // per_step < cfg.pretrain_steps else 0.0
-        return cfg.static_prob
-
     if cfg.pretrain_steps and static is None:
         raise ValueError("--pretrain-steps needs --static data")
+    static_prob = (StaticSchedule(cfg.pretrain_steps * per_step) if cfg.pretrain_steps else cfg.static_prob)
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
                         stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, cfg.augment)
     loader = DataLoader(train_set, batch_size=B, sampler=StepSampler(step, total, B, rank, world),
@@ -457,9 +467,9 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     model.train()
     bar = tqdm(total=total, initial=step, desc=out.name, disable=not master, dynamic_ncols=True)
     t_last, n_last = time.perf_counter(), step
-    logf = open(out / "log.jsonl", "w") if master else None  # noqa: SIM115 (rewritten up to the resumed step)
+    logf = open(out / "log.jsonl", "w") if master else None  # rewritten up to the resumed step
     try:
-        for r in log:
+        for r in log if master else ():
             logf.write(json.dumps(r) + "\n")
         for batch in loader:
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
@@ -520,6 +530,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--lr", type=float, default=d.lr)
     p.add_argument("--lr-backbone", type=float, default=d.lr_backbone)
+    p.add_argument("--shared-backbone", action="store_true")
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"))
     p.add_argument("--augment", action="store_true")
     p.add_argument("--train-ratio", type=float, default=d.train_ratio)
