@@ -12,9 +12,14 @@ the servo ID, the port and the meaning of the error. The arms, the Tracer base, 
         positions = bus.sync_read(PRESENT_POSITION, 4, [1, 2, 4, 6, 7, 8, 9])
 """
 
+import math
+import struct
+import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 
+import can
 import serial
 
 # ----------------------------------------------------------------------------------------------------------
@@ -360,3 +365,197 @@ class DynamixelBus:
         if len(data) != size:
             raise DynamixelError(f"servo {dxl_id} on {self.port}: expected {size} data bytes, got {len(data)}",
                                  servo_id=dxl_id, port=self.port)
+
+# ----------------------------------------------------------------------------------------------------------
+# --- Tracer base over CAN
+# AgileX protocol V2 (spec/hardware.md section 5): 500 kbit/s, 11-bit IDs, big-endian fields, DLC 8.
+
+MOTION_COMMAND, CONTROL_MODE, FAULT_CLEAR = 0x111, 0x421, 0x441
+SYSTEM_STATE, MOTION_STATE, ODOMETRY = 0x211, 0x221, 0x311
+CAN_COMMAND_MODE = 0x01
+FEEDBACK_TIMEOUT = 0.5  # the base publishes every 20 ms; this much silence means the link is gone
+VEHICLE_STATES = {0: "normal", 1: "E-stop", 2: "exception"}
+CONTROL_MODES = {0: "standby", 1: "CAN", 2: "serial", 3: "RC"}
+TRACER_ERROR_MASKS = {
+    0x0001: "battery under-voltage fault",
+    0x0002: "battery under-voltage warning",
+    0x0004: "RC signal lost",
+    0x0008: "motor 1 communication",
+    0x0010: "motor 2 communication",
+    0x0020: "motor 3 communication",
+    0x0040: "motor 4 communication",
+    0x0080: "steering encoder",
+    0x0100: "motor driver",
+    0x0200: "high-level communication",
+}
+
+
+class TracerError(HardwareError):
+    """The Tracer base reported a fault, or stopped talking, on a CAN channel."""
+
+    def __init__(self, message: str, channel: str):
+        super().__init__(f"Tracer on {channel}: {message}")
+        self.channel = channel
+
+
+@dataclass
+class TracerState:
+    """The latest 0x211 system state; `stamp` is time.monotonic() at reception."""
+
+    vehicle_state: int = 0
+    control_mode: int = 0
+    battery: float = 0.0  # V
+    error_code: int = 0
+    stamp: float = 0.0
+
+
+def describe_tracer_error(code: int) -> str:
+    """Names of the error-code bits that are set."""
+    return ", ".join(name for mask, name in TRACER_ERROR_MASKS.items() if code & mask) or f"0x{code:04X}"
+
+
+def encode_motion(v: float, w: float) -> bytes:
+    """0x111 payload: int16 mm/s, int16 0.001 rad/s, four zero bytes (no lateral/steering on a Tracer)."""
+    return struct.pack(">hh4x", round(v * 1000), round(w * 1000))
+
+
+def parse_system_state(data: bytes) -> TracerState:
+    """0x211: vehicle state, control mode, battery (0.1 V), error code."""
+    state, mode, battery, error = struct.unpack_from(">BBHH", data)
+    return TracerState(state, mode, battery / 10, error, time.monotonic())
+
+
+def parse_motion_state(data: bytes) -> tuple[float, float]:
+    """0x221: measured (linear m/s, angular rad/s)."""
+    v, w = struct.unpack_from(">hh", data)
+    return v / 1000, w / 1000
+
+
+def parse_odometry(data: bytes) -> tuple[float, float]:
+    """0x311: cumulative (left, right) wheel travel in m."""
+    left, right = struct.unpack_from(">ii", data)
+    return left / 1000, right / 1000
+
+
+class TracerBase:
+    """The AgileX Tracer on CAN. A reader thread keeps the latest feedback; a watchdog thread sends zero
+    velocity whenever `command` has not been called for `watchdog` seconds, so a stalled control loop stops
+    the base well before the base's own 500 ms receive timeout does.
+
+        with TracerBase("can0") as base:
+            base.enable()
+            base.command(0.2, 0.0)  # every control step, m/s and rad/s
+            base.check()
+    """
+
+    def __init__(
+        self,
+        channel: str = "can0",
+        interface: str = "socketcan",
+        max_linear: float = 1.5,
+        max_angular: float = 1.0,
+        watchdog: float = 0.1,
+        bus: can.BusABC | None = None,
+    ):
+        self.channel, self.max_linear, self.max_angular, self.watchdog = channel, max_linear, max_angular, watchdog
+        try:
+            self.bus = bus if bus is not None else can.Bus(interface=interface, channel=channel, bitrate=500000)
+        except (can.CanError, OSError) as e:
+            raise TracerError(f"cannot open the CAN interface ({e})", channel) from e
+        self.state = TracerState()
+        self._velocity, self._odometry = (0.0, 0.0), (0.0, 0.0)
+        self.stamps = {SYSTEM_STATE: 0.0, MOTION_STATE: 0.0, ODOMETRY: 0.0}  # frame ID -> time.monotonic() received
+        self._last_feedback = self._last_command = time.monotonic()
+        self._send_lock, self._stop = threading.Lock(), threading.Event()
+        self._threads = [threading.Thread(target=f, daemon=True) for f in (self._read_loop, self._watchdog_loop)]
+        for t in self._threads:
+            t.start()
+
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        try:
+            with self._send_lock:
+                self.bus.send(msg)
+        except can.CanError as e:
+            raise TracerError(f"send of 0x{arbitration_id:03X} failed ({e})", self.channel) from e
+
+    def enable(self) -> None:
+        """Select CAN command mode (the RC, when on, still has priority)."""
+        self._send(CONTROL_MODE, bytes([CAN_COMMAND_MODE]))
+
+    def clear_faults(self) -> None:
+        """0x441 with B0 = 0: clear all motor faults."""
+        self._send(FAULT_CLEAR, bytes([0]))
+
+    def command(self, v: float, w: float) -> None:
+        """Drive at v m/s and w rad/s, clamped to the configured limits. Call every control step."""
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise ValueError(f"non-finite base command ({v}, {w}); not sent, the watchdog stops the base")
+        v = max(-self.max_linear, min(self.max_linear, v))
+        w = max(-self.max_angular, min(self.max_angular, w))
+        self._last_command = time.monotonic()
+        self._send(MOTION_COMMAND, encode_motion(v, w))
+
+    def velocity(self) -> tuple[float, float]:
+        """Latest measured (linear m/s, angular rad/s)."""
+        return self._velocity
+
+    def odometry(self) -> tuple[float, float]:
+        """Latest cumulative (left, right) wheel travel in m."""
+        return self._odometry
+
+    def check(self) -> None:
+        """Raise TracerError on E-stop, an exception state, an error code, or 0.5 s without feedback."""
+        silence = time.monotonic() - self._last_feedback
+        if silence > FEEDBACK_TIMEOUT:
+            raise TracerError(f"no feedback for {silence:.2f} s", self.channel)
+        s = self.state
+        if s.vehicle_state != 0:
+            raise TracerError(f"vehicle state {VEHICLE_STATES.get(s.vehicle_state, s.vehicle_state)}", self.channel)
+        if s.error_code:
+            raise TracerError(f"error 0x{s.error_code:04X} ({describe_tracer_error(s.error_code)})", self.channel)
+
+    def _read_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=0.05)
+            except (can.CanError, OSError, ValueError):
+                return  # bus shut down; check() reports the silence
+            if msg is None or len(msg.data) < 4:
+                continue
+            now = time.monotonic()
+            if msg.arbitration_id == SYSTEM_STATE and len(msg.data) >= 6:
+                self.state = parse_system_state(bytes(msg.data))
+            elif msg.arbitration_id == MOTION_STATE:
+                self._velocity = parse_motion_state(bytes(msg.data))
+            elif msg.arbitration_id == ODOMETRY and len(msg.data) >= 8:
+                self._odometry = parse_odometry(bytes(msg.data))
+            else:
+                continue
+            self.stamps[msg.arbitration_id] = self._last_feedback = now
+
+    def _watchdog_loop(self) -> None:
+        while not self._stop.wait(0.02):  # the base expects 0x111 at 50 Hz
+            if time.monotonic() - self._last_command > self.watchdog:
+                try:
+                    self._send(MOTION_COMMAND, encode_motion(0.0, 0.0))
+                except TracerError:
+                    pass  # keep trying; check() and the base's own timeout cover a dead bus
+
+    def close(self) -> None:
+        """Stop the base, stop the threads and shut the bus down."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        for t in self._threads:
+            t.join()
+        try:
+            self._send(MOTION_COMMAND, encode_motion(0.0, 0.0))
+        finally:
+            self.bus.shutdown()
+
+    def __enter__(self) -> "TracerBase":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

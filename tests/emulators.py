@@ -8,12 +8,16 @@ table; faults (status errors, hardware alerts, silence, corrupted replies) can b
         bus.ping(1)
 """
 
+import math
 import os
 import select
+import struct
 import threading
 import time
 import tty
 from collections.abc import Iterable
+
+import can
 
 import robot
 
@@ -203,3 +207,102 @@ class EmulatedServoChain:
         table[address : address + len(data)] = data
         if table[robot.TORQUE_ENABLE] and address == robot.GOAL_POSITION and len(data) == 4:
             table[robot.PRESENT_POSITION : robot.PRESENT_POSITION + 4] = data
+
+# --- emulated Tracer
+
+
+class EmulatedTracer:
+    """An AgileX Tracer on a python-can virtual bus: obeys 0x421/0x111/0x441, integrates the commanded velocity
+    into a planar pose and wheel odometry, stops after 500 ms without a command, and publishes 0x211, 0x221 and
+    0x311 every 20 ms. `commands` lists every received (v, w) in m/s and rad/s."""
+
+    TRACK = 0.5  # m between the wheels
+    PERIOD = 0.02
+    COMMAND_TIMEOUT = 0.5
+
+    def __init__(self, channel: str):
+        self.channel = channel
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.can_mode = False
+        self.commands: list[tuple[float, float]] = []
+        self.last_command: tuple[float, float] | None = None
+        self.x = self.y = self.theta = 0.0
+        self.left = self.right = 0.0  # m
+        self.velocity = (0.0, 0.0)
+        self.battery = 25.0
+        self.fault_clears = 0
+        self._estop, self._error = False, 0
+        self._command_time = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def estop(self, pressed: bool = True) -> None:
+        with self._lock:
+            self._estop = pressed
+
+    def set_error(self, code: int) -> None:
+        with self._lock:
+            self._error = code
+
+    def _receive(self, msg: can.Message) -> None:
+        data = bytes(msg.data)
+        if msg.arbitration_id == robot.CONTROL_MODE and data[:1] == b"\x01":
+            self.can_mode = True
+        elif msg.arbitration_id == robot.FAULT_CLEAR:
+            self.fault_clears += 1
+            self._error = 0
+        elif msg.arbitration_id == robot.MOTION_COMMAND and len(data) == 8:
+            v, w = struct.unpack_from(">hh", data)
+            self.last_command = (v / 1000, w / 1000)
+            self.commands.append(self.last_command)
+            self._command_time = time.monotonic()
+
+    def _step(self, dt: float) -> None:
+        fresh = time.monotonic() - self._command_time < self.COMMAND_TIMEOUT
+        if self.can_mode and fresh and not self._estop and self.last_command is not None:
+            self.velocity = self.last_command
+        else:
+            self.velocity = (0.0, 0.0)
+        v, w = self.velocity
+        self.x += v * math.cos(self.theta) * dt
+        self.y += v * math.sin(self.theta) * dt
+        self.theta += w * dt
+        self.left += (v - w * self.TRACK / 2) * dt
+        self.right += (v + w * self.TRACK / 2) * dt
+
+    def _publish(self, count: int) -> None:
+        v, w = self.velocity
+        state, mode = int(self._estop), int(self.can_mode)  # 1 = E-stop, 1 = CAN command mode
+        frames = {
+            robot.SYSTEM_STATE: struct.pack(">BBHHxB", state, mode, round(self.battery * 10), self._error, count % 256),
+            robot.MOTION_STATE: struct.pack(">hh4x", round(v * 1000), round(w * 1000)),
+            robot.ODOMETRY: struct.pack(">ii", round(self.left * 1000), round(self.right * 1000)),
+        }
+        for arbitration_id, data in frames.items():
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+
+    def _serve(self) -> None:
+        last, count = time.monotonic(), 0
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.002)
+            with self._lock:
+                if msg is not None:
+                    self._receive(msg)
+                now = time.monotonic()
+                if now - last >= self.PERIOD:
+                    self._step(now - last)
+                    self._publish(count)
+                    last, count = now, count + 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.bus.shutdown()
+
+    def __enter__(self) -> "EmulatedTracer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,119 @@
+"""The Tracer base driver: frame encodings byte for byte, then against EmulatedTracer on a virtual CAN bus."""
+
+import itertools
+import time
+
+import can
+import pytest
+
+import robot
+from tests.emulators import EmulatedTracer
+
+_channels = itertools.count()
+
+
+def wait_for(predicate, timeout: float = 1.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+@pytest.fixture
+def rig():
+    channel = f"tracer-test-{next(_channels)}"
+    emulator = EmulatedTracer(channel)
+    base = robot.TracerBase(channel, bus=can.Bus(interface="virtual", channel=channel))
+    yield emulator, base
+    base.close()
+    emulator.close()
+
+
+def test_encode_motion():
+    assert robot.encode_motion(0.5, -0.25) == bytes([0x01, 0xF4, 0xFF, 0x06, 0, 0, 0, 0])
+    assert robot.encode_motion(0.0, 0.0) == bytes(8)
+
+
+def test_parse_frames():
+    s = robot.parse_system_state(bytes([0x01, 0x01, 0x00, 0xFA, 0x01, 0x01, 0x00, 0x07]))
+    assert (s.vehicle_state, s.control_mode, s.battery, s.error_code) == (1, 1, 25.0, 0x0101)
+    assert robot.describe_tracer_error(0x0101) == "battery under-voltage fault, motor driver"
+    assert robot.parse_motion_state(bytes([0xFE, 0x0C, 0x00, 0x64, 0, 0, 0, 0])) == (-0.5, 0.1)
+    assert robot.parse_odometry(bytes([0xFF, 0xFF, 0xFF, 0x9C, 0x00, 0x00, 0x04, 0xD2])) == (-0.1, 1.234)
+
+
+def test_command_clamps_and_enable_selects_can_mode(rig):
+    emulator, base = rig
+    base.enable()
+    assert wait_for(lambda: emulator.can_mode)
+    base.command(3.0, -5.0)
+    assert wait_for(lambda: emulator.last_command == (1.5, -1.0))
+    with pytest.raises(ValueError, match="non-finite"):
+        base.command(float("nan"), 0.0)
+
+
+def test_velocity_and_odometry_follow_commands(rig):
+    emulator, base = rig
+    base.enable()
+    assert wait_for(lambda: emulator.can_mode)
+    end = time.monotonic() + 0.3
+    while time.monotonic() < end:
+        base.command(0.5, 0.2)
+        time.sleep(0.02)
+    v, w = base.velocity()
+    assert v == pytest.approx(0.5) and w == pytest.approx(0.2)
+    left, right = base.odometry()
+    assert left == pytest.approx(0.45 * 0.3, abs=0.04) and right == pytest.approx(0.55 * 0.3, abs=0.04)
+    assert emulator.x == pytest.approx(0.15, abs=0.04)
+    base.check()
+    assert base.state.control_mode == 1 and base.state.battery == 25.0
+
+
+def test_watchdog_sends_zero_when_commands_stop(rig):
+    emulator, base = rig
+    base.enable()
+    base.command(0.5, 0.0)
+    assert wait_for(lambda: emulator.last_command == (0.5, 0.0))
+    stopped = time.monotonic()
+    assert wait_for(lambda: emulator.last_command == (0.0, 0.0), timeout=base.watchdog + 0.1)
+    assert time.monotonic() - stopped >= base.watchdog - 0.02
+    assert wait_for(lambda: base.velocity() == (0.0, 0.0))
+
+
+def test_close_sends_zero():
+    channel = f"tracer-test-{next(_channels)}"
+    with EmulatedTracer(channel) as emulator:
+        base = robot.TracerBase(channel, watchdog=10.0, bus=can.Bus(interface="virtual", channel=channel))
+        base.command(0.3, 0.1)
+        assert wait_for(lambda: emulator.last_command == (0.3, 0.1))
+        base.close()
+        assert wait_for(lambda: emulator.last_command == (0.0, 0.0))
+
+
+def test_estop_and_error_code_make_check_raise(rig):
+    emulator, base = rig
+    assert wait_for(lambda: base.state.stamp > 0 and base.stamps[robot.ODOMETRY] > 0)
+    base.check()
+    emulator.estop(True)
+    assert wait_for(lambda: base.state.vehicle_state == 1)
+    with pytest.raises(robot.TracerError, match=f"{emulator.channel}.*E-stop"):
+        base.check()
+    emulator.estop(False)
+    emulator.set_error(0x0100)
+    assert wait_for(lambda: base.state.vehicle_state == 0 and base.state.error_code == 0x0100)
+    with pytest.raises(robot.TracerError, match=f"{emulator.channel}.*motor driver"):
+        base.check()
+    base.clear_faults()
+    assert wait_for(lambda: base.state.error_code == 0)
+    base.check()
+
+
+def test_no_feedback_makes_check_raise():
+    channel = f"tracer-test-{next(_channels)}"
+    with robot.TracerBase(channel, bus=can.Bus(interface="virtual", channel=channel)) as base:
+        time.sleep(robot.FEEDBACK_TIMEOUT + 0.05)
+        with pytest.raises(robot.TracerError, match=f"{channel}.*no feedback") as e:
+            base.check()
+        assert e.value.channel == channel
