@@ -20,6 +20,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import can
+import numpy as np
 import serial
 
 # ----------------------------------------------------------------------------------------------------------
@@ -365,6 +366,160 @@ class DynamixelBus:
         if len(data) != size:
             raise DynamixelError(f"servo {dxl_id} on {self.port}: expected {size} data bytes, got {len(data)}",
                                  servo_id=dxl_id, port=self.port)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# --- Arms: ViperX 300 followers and WidowX 250 leaders
+# Joint order [waist, shoulder, elbow, forearm_roll, wrist_angle, wrist_rotate, gripper]; the gripper is
+# normalized, 0 = closed, 1 = open. Facts from spec/hardware.md sections 1, 2 and 7.
+
+TICKS_PER_TURN, ZERO_TICKS = 4096, 2048  # X-series: 2048 ticks = 0 rad, 4096 ticks per turn
+RAD_PER_S_PER_UNIT = 0.229 * 2 * math.pi / 60  # Present_Velocity unit is 0.229 rpm
+MA_PER_UNIT = 2.69  # Present_Current unit (applied to XL430 load as well, as xs_sdk does)
+JOINT_IDS = (1, 2, 4, 6, 7, 8, 9)  # master servos, one per joint; shadows follow their Secondary_ID
+SHADOW_IDS = (3, 5)  # shoulder and elbow shadows: they get mode writes, never goals or torque
+START_ARM_POSE = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0)
+
+MASTER_GRIPPER_JOINT_OPEN, MASTER_GRIPPER_JOINT_CLOSE = -0.8, -1.65  # leader gripper servo angle (rad)
+PUPPET_GRIPPER_JOINT_OPEN, PUPPET_GRIPPER_JOINT_CLOSE = 1.4910, -0.6213  # follower gripper servo angle (rad)
+PUPPET_GRIPPER_POSITION_OPEN, PUPPET_GRIPPER_POSITION_CLOSE = 0.05800, 0.01844  # follower finger position (m)
+_PI = math.pi - 1e-5
+
+
+def ticks_to_rad(ticks: int | float) -> float:
+    return (ticks - ZERO_TICKS) * 2 * math.pi / TICKS_PER_TURN
+
+
+def rad_to_ticks(rad: float) -> int:
+    return round(rad * TICKS_PER_TURN / (2 * math.pi) + ZERO_TICKS)
+
+
+@dataclass(frozen=True)
+class ArmSpec:
+    """What differs between the follower and the leader: limits, drive modes, the gripper's linkage and
+    normalization. `gripper_position` holds the (open, close) finger positions in metres when the gripper is
+    reported through its finger position (follower), else None (leader: through its servo angle)."""
+    model: str
+    joint_limits: tuple[tuple[float, float], ...]  # rad for the six joints, then (0, 1) for the gripper
+    reversed_ids: tuple[int, ...]  # Drive_Mode bit 0 set
+    gripper_joint: tuple[float, float]  # servo angle (rad) at (open, close)
+    gripper_position: tuple[float, float] | None
+    horn_radius: float  # gripper linkage (m): servo horn radius R and arm length L
+    arm_length: float
+    gripper_mode: int  # Operating_Mode of the gripper servo
+    gripper_current_limit: int | None  # Current_Limit (2.69 mA units), written only where the mode uses it
+    sleep_pose: tuple[float, ...]  # six joints (rad)
+
+
+VX300S = ArmSpec(
+    model="vx300s", reversed_ids=(2, 4, 7),
+    joint_limits=((-_PI, _PI), (-1.850, 1.257), (-1.763, 1.606), (-_PI, _PI), (-1.868, 2.234), (-_PI, _PI), (0, 1)),
+    gripper_joint=(PUPPET_GRIPPER_JOINT_OPEN, PUPPET_GRIPPER_JOINT_CLOSE),
+    gripper_position=(PUPPET_GRIPPER_POSITION_OPEN, PUPPET_GRIPPER_POSITION_CLOSE), horn_radius=0.022,
+    arm_length=0.036, gripper_mode=CURRENT_BASED_POSITION_MODE, gripper_current_limit=300,
+    sleep_pose=(0.0, -1.7, 1.55, 0.0, 0.65, 0.0))
+WX250S = ArmSpec(
+    model="wx250s", reversed_ids=(3, 5, 7),
+    joint_limits=((-_PI, _PI), (-1.885, 1.990), (-2.147, 1.606), (-_PI, _PI), (-1.745, 2.147), (-_PI, _PI), (0, 1)),
+    gripper_joint=(MASTER_GRIPPER_JOINT_OPEN, MASTER_GRIPPER_JOINT_CLOSE), gripper_position=None,
+    horn_radius=0.014, arm_length=0.024, gripper_mode=POSITION_MODE, gripper_current_limit=None,
+    sleep_pose=(0.0, 0.66, -0.27, 0.0, 1.1, 0.0))
+
+
+def finger_position(spec: ArmSpec, angle: float) -> float:
+    """Left finger position (m) of the gripper's crank-slider linkage at a servo angle (rad)."""
+    a = spec.horn_radius * math.sin(angle)
+    c2 = spec.horn_radius ** 2 - a * a
+    return a + math.sqrt(spec.arm_length ** 2 - c2)
+
+
+def gripper_to_normalized(spec: ArmSpec, angle: float) -> float:
+    """Servo angle -> 0 (closed) .. 1 (open): via the finger position on the follower (as recorded in qpos),
+    via the angle itself on the leader (as recorded in actions)."""
+    if spec.gripper_position is None:
+        x, (open_, close) = angle, spec.gripper_joint
+    else:
+        x, (open_, close) = finger_position(spec, angle), spec.gripper_position
+    return (x - close) / (open_ - close)
+
+
+def normalized_to_gripper(spec: ArmSpec, g: float) -> float:
+    """0 (closed) .. 1 (open) -> the servo angle to command, by the servo-angle constants."""
+    open_, close = spec.gripper_joint
+    return g * (open_ - close) + close
+
+
+class Arm:
+    """One arm on its own bus. `read` and `command` cost one packet each way, for the 50 Hz loop.
+
+    `command` clamps to the joint limits and moves each joint at most `max_step` (rad, or normalized units
+    for the gripper) from the previous command, so a bad action cannot throw the arm."""
+
+    def __init__(self, bus: DynamixelBus, spec: ArmSpec, name: str, max_step: float = 0.1):
+        self.bus, self.spec, self.name, self.max_step = bus, spec, name, max_step
+        self.lower, self.upper = (np.array(b, dtype=float) for b in zip(*spec.joint_limits, strict=True))
+        self.last_command: np.ndarray | None = None
+
+    def read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(qpos, qvel, effort), 7 each: rad, rad/s and mA; the gripper normalized (its velocity per second)."""
+        block = self.bus.sync_read(PRESENT_CURRENT, 10, JOINT_IDS)  # current 126, velocity 128, position 132
+        raw = [(to_signed(v >> 48 & 0xFFFFFFFF, 4), to_signed(v >> 16 & 0xFFFFFFFF, 4), to_signed(v & 0xFFFF, 2))
+               for v in (block[i] for i in JOINT_IDS)]
+        qpos = np.array([ticks_to_rad(p) for p, _, _ in raw])
+        qvel = np.array([v * RAD_PER_S_PER_UNIT for _, v, _ in raw])
+        effort = np.array([c * MA_PER_UNIT for _, _, c in raw])
+        qpos[6] = gripper_to_normalized(self.spec, qpos[6])
+        open_, close = self.spec.gripper_joint
+        qvel[6] /= open_ - close
+        return qpos, qvel, effort
+
+    def command(self, q: Sequence[float]) -> None:
+        """Goal positions for the 7 joints (gripper normalized), clamped and rate-bounded, in one sync write.
+        The first command after start-up, torque or mode changes is bounded from where the arm is."""
+        q = np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
+        if self.last_command is None:
+            self.last_command = np.clip(self.read()[0], self.lower, self.upper)
+        q = self.last_command + np.clip(q - self.last_command, -self.max_step, self.max_step)
+        self.last_command = q
+        angles = [*q[:6], normalized_to_gripper(self.spec, q[6])]
+        self.bus.sync_write(GOAL_POSITION, 4, {i: rad_to_ticks(a) for i, a in zip(JOINT_IDS, angles, strict=True)})
+
+    def torque(self, on: bool) -> None:
+        """Torque on or off, addressed to the master IDs (their shadows act on their Secondary_ID)."""
+        for i in JOINT_IDS:
+            self.bus.write(i, TORQUE_ENABLE, int(on), 1)
+        self.last_command = None  # the arm may have been moved by hand meanwhile
+
+    def set_modes(self) -> None:
+        """Drive and operating modes on every servo, shadows included: position for the joints, the spec's mode
+        (current-based position with a current limit on the follower) for the gripper. These are EEPROM
+        registers, so torque goes off first and stays off; call `torque(True)` after."""
+        for i in (*JOINT_IDS, *SHADOW_IDS):
+            self.bus.write(i, TORQUE_ENABLE, 0, 1)
+        for i in (*JOINT_IDS, *SHADOW_IDS):
+            gripper = i == JOINT_IDS[-1]
+            self.bus.write(i, DRIVE_MODE, int(i in self.spec.reversed_ids), 1)
+            self.bus.write(i, OPERATING_MODE, self.spec.gripper_mode if gripper else POSITION_MODE, 1)
+            if gripper and self.spec.gripper_current_limit is not None:
+                self.bus.write(i, CURRENT_LIMIT, self.spec.gripper_current_limit, 2)
+        self.last_command = None
+
+    def move_to(self, q: Sequence[float], duration: float, dt: float = 0.02) -> None:
+        """Glide to `q` along a smooth (cosine) profile, one command every `dt` seconds; blocks for `duration`."""
+        start = self.last_command if self.last_command is not None else self.read()[0]
+        target = np.asarray(q, dtype=float)
+        steps = max(1, round(duration / dt))
+        t0 = time.monotonic()
+        for k in range(1, steps + 1):
+            s = (1 - math.cos(math.pi * k / steps)) / 2
+            self.command(start + s * (target - start))
+            time.sleep(max(0.0, t0 + k * dt - time.monotonic()))
+
+    def sleep_pose(self, duration: float = 2.0) -> None:
+        """Lower the arm to its rest pose (before torque off or power off), the gripper left where it is."""
+        gripper = self.last_command[6] if self.last_command is not None else self.read()[0][6]
+        self.move_to([*self.spec.sleep_pose, gripper], duration)
+
 
 # ----------------------------------------------------------------------------------------------------------
 # --- Tracer base over CAN

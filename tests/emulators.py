@@ -208,6 +208,7 @@ class EmulatedServoChain:
         if table[robot.TORQUE_ENABLE] and address == robot.GOAL_POSITION and len(data) == 4:
             table[robot.PRESENT_POSITION : robot.PRESENT_POSITION + 4] = data
 
+
 # --- emulated Tracer
 
 

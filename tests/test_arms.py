@@ -1,0 +1,179 @@
+"""The arms (robot.Arm) against an emulated servo chain with the arm's IDs, shadows included."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+import robot
+from tests.emulators import EmulatedServoChain
+
+ALL_IDS = (*robot.JOINT_IDS, *robot.SHADOW_IDS)
+
+
+@pytest.fixture
+def chain():
+    with EmulatedServoChain(ALL_IDS) as c:
+        yield c
+
+
+def make_arm(chain, spec=robot.VX300S, **kw):
+    bus = robot.DynamixelBus(chain.port)
+    return bus, robot.Arm(bus, spec, "puppet_left", **kw)
+
+
+def goals(chain) -> list[int]:
+    return [robot.to_signed(chain.get(i, robot.GOAL_POSITION, 4), 4) for i in robot.JOINT_IDS]
+
+
+def writes(chain, address: int) -> list[tuple[int, int]]:
+    """(packet index, servo id) of every single-servo write to `address`."""
+    return [(k, i) for k, (i, inst, p) in enumerate(chain.packets)
+            if inst == robot.WRITE and int.from_bytes(p[:2], "little") == address]
+
+
+def test_ticks_rad_round_trip():
+    assert robot.rad_to_ticks(0.0) == 2048 and robot.rad_to_ticks(math.pi) == 4096 and robot.rad_to_ticks(-math.pi) == 0
+    for rad in np.linspace(-3.1, 3.1, 41):
+        assert abs(robot.ticks_to_rad(robot.rad_to_ticks(rad)) - rad) <= math.pi / 4096 + 1e-12
+    for ticks in (0, 1, 841, 2048, 3504, 4095):
+        assert robot.rad_to_ticks(robot.ticks_to_rad(ticks)) == ticks
+
+
+def test_gripper_normalization_at_constants():
+    leader, follower = robot.WX250S, robot.VX300S
+    assert robot.gripper_to_normalized(leader, robot.MASTER_GRIPPER_JOINT_OPEN) == pytest.approx(1)
+    assert robot.gripper_to_normalized(leader, robot.MASTER_GRIPPER_JOINT_CLOSE) == pytest.approx(0)
+    # the follower reads through its finger position, whose constants the linkage reproduces to 0.1 mm
+    assert robot.finger_position(follower, robot.PUPPET_GRIPPER_JOINT_OPEN) == pytest.approx(0.05789, abs=1e-4)
+    assert robot.finger_position(follower, robot.PUPPET_GRIPPER_JOINT_CLOSE) == pytest.approx(0.01843, abs=1e-4)
+    assert robot.gripper_to_normalized(follower, robot.PUPPET_GRIPPER_JOINT_OPEN) == pytest.approx(1, abs=0.005)
+    assert robot.gripper_to_normalized(follower, robot.PUPPET_GRIPPER_JOINT_CLOSE) == pytest.approx(0, abs=0.005)
+    for spec in (leader, follower):
+        assert robot.normalized_to_gripper(spec, 1) == pytest.approx(spec.gripper_joint[0])
+        assert robot.normalized_to_gripper(spec, 0) == pytest.approx(spec.gripper_joint[1])
+
+
+def test_read_is_one_sync_read_and_returns_rad(chain):
+    q = [0.3, -0.9, 1.1, -0.2, 0.5, 1.5, robot.MASTER_GRIPPER_JOINT_OPEN]
+    for i, rad in zip(robot.JOINT_IDS, q, strict=True):
+        chain.set(i, robot.PRESENT_POSITION, robot.rad_to_ticks(rad), 4)
+    chain.set(2, robot.PRESENT_VELOCITY, -10, 4)
+    chain.set(4, robot.PRESENT_CURRENT, -100, 2)
+    bus, arm = make_arm(chain, robot.WX250S)
+    with bus:
+        qpos, qvel, effort = arm.read()
+        assert chain.count(robot.SYNC_READ) == 1 and len(chain.packets) == 1
+        arm.read()
+        assert chain.count(robot.SYNC_READ) == 2 and len(chain.packets) == 2
+    assert qpos.shape == qvel.shape == effort.shape == (7,)
+    np.testing.assert_allclose(qpos[:6], q[:6], atol=math.pi / 2048)
+    assert qpos[6] == pytest.approx(1, abs=0.01)  # leader gripper normalized from its angle
+    assert qvel[1] == pytest.approx(-10 * 0.229 * 2 * math.pi / 60) and effort[2] == pytest.approx(-269)
+    assert not qvel[[0, 2, 3, 4, 5, 6]].any() and not effort[[0, 1, 3, 4, 5, 6]].any()
+
+
+def test_command_one_sync_write_clamped_to_limits(chain):
+    bus, arm = make_arm(chain, max_step=10.0)
+    with bus:
+        arm.command([4.0, 5.0, -5.0, 0.1, 9.0, -9.0, 2.0])
+        assert chain.wait_for(robot.SYNC_WRITE, 1)
+        assert chain.count(robot.SYNC_READ) == 1  # the first command starts from where the arm is
+        lo, hi = zip(*robot.VX300S.joint_limits, strict=True)
+        expected = [hi[0], hi[1], lo[2], 0.1, hi[4], lo[5], robot.PUPPET_GRIPPER_JOINT_OPEN]
+        assert goals(chain) == [robot.rad_to_ticks(r) for r in expected]
+        arm.command([0, 0, 0, 0, 0, 0, 0.0])
+        assert chain.wait_for(robot.SYNC_WRITE, 2) and chain.count(robot.SYNC_WRITE) == 2
+        assert chain.count(robot.SYNC_READ) == 1
+        assert goals(chain)[6] == robot.rad_to_ticks(robot.PUPPET_GRIPPER_JOINT_CLOSE)
+
+
+def test_follower_gripper_command_in_ticks(chain):
+    bus, arm = make_arm(chain, max_step=10.0)
+    with bus:
+        for k, g in enumerate((1.0, 0.0, 0.5), start=1):
+            arm.command([0, 0, 0, 0, 0, 0, g])
+            assert chain.wait_for(robot.SYNC_WRITE, k)
+            open_, close = robot.PUPPET_GRIPPER_JOINT_OPEN, robot.PUPPET_GRIPPER_JOINT_CLOSE
+            angle = g * (open_ - close) + close
+            assert goals(chain)[6] == round(angle * 2048 / math.pi + 2048)
+    assert goals(chain)[6] == 2048 + round((1.4910 - 0.6213) / 2 * 2048 / math.pi)
+
+
+def test_command_bounds_the_step(chain):
+    bus, arm = make_arm(chain, max_step=0.1)
+    with bus:
+        for k in range(1, 4):
+            arm.command([1.0, -0.5, 0, 0, 0, 0, 0.5])
+            assert chain.wait_for(robot.SYNC_WRITE, k)
+            g = goals(chain)
+            assert g[0] == robot.rad_to_ticks(0.1 * k) and g[1] == robot.rad_to_ticks(-0.1 * k)
+        assert arm.last_command[6] == pytest.approx(0.5)  # from the emulated gripper at 0 rad: within 0.1 of it
+
+
+def test_set_modes_with_torque_off_first(chain):
+    for i in ALL_IDS:
+        chain.set(i, robot.TORQUE_ENABLE, 1, 1)
+        chain.set(i, robot.OPERATING_MODE, robot.PWM_MODE, 1)
+    bus, arm = make_arm(chain)
+    with bus:
+        arm.set_modes()
+    for i in ALL_IDS:
+        assert chain.get(i, robot.TORQUE_ENABLE, 1) == 0
+        assert chain.get(i, robot.DRIVE_MODE, 1) == int(i in (2, 4, 7))
+        assert chain.get(i, robot.OPERATING_MODE, 1) == (robot.CURRENT_BASED_POSITION_MODE if i == 9 else
+                                                         robot.POSITION_MODE)
+    assert chain.get(9, robot.CURRENT_LIMIT, 2) == 300
+    torque_off = dict((i, k) for k, i in writes(chain, robot.TORQUE_ENABLE))
+    mode = writes(chain, robot.OPERATING_MODE)
+    assert sorted(i for _, i in mode) == sorted(ALL_IDS)
+    assert all(torque_off[i] < k for k, i in mode)
+    assert [i for _, i in writes(chain, robot.CURRENT_LIMIT)] == [9]
+
+
+def test_leader_modes_and_torque(chain):
+    bus, arm = make_arm(chain, robot.WX250S)
+    with bus:
+        arm.set_modes()
+        assert all(chain.get(i, robot.OPERATING_MODE, 1) == robot.POSITION_MODE for i in ALL_IDS)
+        assert [chain.get(i, robot.DRIVE_MODE, 1) for i in ALL_IDS] == [int(i in (3, 5, 7)) for i in ALL_IDS]
+        assert not writes(chain, robot.CURRENT_LIMIT)
+        arm.torque(True)
+    assert [chain.get(i, robot.TORQUE_ENABLE, 1) for i in ALL_IDS] == [1] * 7 + [0, 0]  # shadows by Secondary_ID
+
+
+def test_move_to_reaches_target_in_duration(chain):
+    bus, arm = make_arm(chain)
+    target = [0.5, -0.96, 1.16, 0.0, -0.3, 0.2, 1.0]
+    with bus:
+        arm.torque(True)
+        t0 = time.monotonic()
+        arm.move_to(target, duration=0.4, dt=0.02)
+        elapsed = time.monotonic() - t0
+        assert chain.wait_for(robot.SYNC_WRITE, 20) and chain.count(robot.SYNC_WRITE) == 20
+        qpos, _, _ = arm.read()
+    assert 0.38 <= elapsed < 0.8
+    np.testing.assert_allclose(qpos[:6], target[:6], atol=math.pi / 2048)
+    assert qpos[6] == pytest.approx(1, abs=0.01)
+    assert goals(chain) == [robot.rad_to_ticks(a) for a in [*target[:6], robot.PUPPET_GRIPPER_JOINT_OPEN]]
+
+
+def test_sleep_pose(chain):
+    bus, arm = make_arm(chain, max_step=1.0)  # the default bound would need over 0.5 s for this fall
+    with bus:
+        arm.torque(True)
+        arm.sleep_pose(duration=0.1)
+        qpos, _, _ = arm.read()
+    np.testing.assert_allclose(qpos[:6], robot.VX300S.sleep_pose, atol=math.pi / 2048)
+
+
+def test_silent_servo_mid_read_names_id_and_port(chain):
+    bus, arm = make_arm(chain)
+    with bus:
+        arm.read()
+        chain.silence(4)
+        with pytest.raises(robot.DynamixelError) as e:
+            arm.read()
+    assert e.value.servo_id == 4 and e.value.port == chain.port
+    assert "servo 4" in str(e.value) and chain.port in str(e.value)
