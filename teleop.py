@@ -1,22 +1,37 @@
 """Whole-body teleoperation and recording at 50 Hz: a policy drives a robot, and every step goes to disk.
 
-A policy gives each step's 16-D action (the scripted expert in sim, the leader arms and the backdriven base
-on the real robot), the robot executes it, and the (observation, action) pairs stream into
-`episode_N.hdf5` files (episodes.py). One loop, `record_episode`, serves both: on the robot it paces
-itself to DT; in sim it runs as fast as physics and cameras allow. Either way it measures its own timing.
+A policy gives each step's 16-D action (the leader arms and the backdriven base on the real robot, the
+scripted expert or the real leaders in sim), the robot executes it, and the (observation, action) pairs
+stream into `episode_N.hdf5` files (episodes.py). One loop, `record_episode`, serves all of them: on the robot
+it paces itself to DT; in sim it runs as fast as physics and cameras allow. Either way it measures its own
+timing.
 
-    python teleop.py --sim --task transfer_cube --episodes 50          # writes data/transfer_cube/
-    python teleop.py --sim --task insertion --episodes 10 --out data/ins --image-size 240 320 --raw
+    python teleop.py --task wipe_wine --episodes 50 --out data/wipe_wine [--config robot.json]  # the robot
+    python teleop.py --replay data/wipe_wine/episode_0.hdf5      # replay an episode's actions on the robot
+    python teleop.py --sleep                                     # park the arms for power-off
+    python teleop.py --sim --task transfer_cube --episodes 50    # the scripted expert in sim
+    python teleop.py --sim --task mobile_handover --leaders      # real leader arms drive the sim
 
-In sim, attempt i uses scene seed --seed + i. An expert episode that fails is dropped (unless
---keep-failed) and the next seed is tried, until --episodes successes are written or --max-tries attempts
-are used. Ctrl-C drops the episode being recorded and keeps the finished ones (exit status 130).
-The real-robot mode (`--task T --episodes N --out DIR`, without --sim) needs robot.py and comes with it.
+On the robot each episode starts with ALOHA's opening ceremony (arms to the start pose; squeeze both leader
+grippers to begin) and ends with the closing ceremony (leaders stiffen, follower grippers open). The action
+is the leaders' joints, their grippers normalized, and the base velocity measured while the operator
+backdrives the base. An episode whose loop ran below --min-hz is offered for re-recording. A hardware fault
+(a servo or camera that stops, the Tracer's E-stop or a CAN error) sends the base a zero command, leaves
+the followers holding, names the device, and saves the episode so far marked `partial` (or drops it with
+--on-fault discard). Ctrl-C drops the episode being recorded and keeps the finished ones (exit status 130).
+
+In sim, attempt i uses scene seed --seed + i. An episode that fails is dropped (unless --keep-failed) and
+the next seed is tried, until --episodes successes are written or --max-tries attempts are used.
 """
 
 import argparse
+import os
+import select
 import sys
+import termios
+import threading
 import time
+import tty
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,22 +39,31 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from episodes import EpisodeWriter
+from episodes import Episode, EpisodeError, EpisodeWriter
+from robot import ConfigError, HardwareError, MobileAloha, load_config
 from sim_env import SimEnv
+
+REAL_EPISODE_LEN = 1000  # steps (20 s) per real-robot episode unless --episode-len says otherwise
 
 
 @dataclass
 class Config:
-    sim: bool = False                         # drive the PyBullet sim with its scripted expert (required for now)
-    task: str = "transfer_cube"               # task to record (sim: a key of sim_env.TASKS)
-    episodes: int = 50                        # successful episodes to write
+    task: str = "transfer_cube"               # task to record (sim: a key of sim_env.TASKS; robot: a name)
+    episodes: int = 50                        # episodes to write (sim: successful ones)
     out: str | None = None                    # output folder; None means data/<task>
+    sim: bool = False                         # record in the PyBullet sim (the scripted expert unless --leaders)
+    leaders: bool = False                     # sim: the real leader arms drive the sim, the base from the keyboard
+    config: str | None = None                 # robot configuration (robot.py); None: robot.json if present
+    replay: str | None = None                 # episode file to replay on the robot instead of recording
+    sleep: bool = False                       # park the arms in their rest pose and exit
     seed: int = 0                             # sim: attempt i uses scene seed seed + i
     image_size: tuple[int, int] = (120, 160)  # sim camera resolution (H, W); rendering dominates the cost
     raw: bool = False                         # store raw frames instead of JPEG (quality 50, as ALOHA does)
-    keep_failed: bool = False                 # also write episodes whose expert failed (attr success=False)
-    max_tries: int | None = None              # sim: attempts before giving up; None means 2 * episodes + 5
-    episode_len: int | None = None            # steps per episode; None means the task's own episode_len
+    keep_failed: bool = False                 # sim: also write episodes that failed (attr success=False)
+    max_tries: int | None = None              # attempts before giving up; None means 2 * episodes + 5
+    episode_len: int | None = None            # steps per episode; None: the sim task's own, 1000 on the robot
+    min_hz: float = 30.0                      # loop rate below which an episode is offered for re-recording
+    on_fault: str = "save"                    # after a hardware fault: "save" the episode so far, or "discard"
 
     @property
     def out_dir(self) -> Path:
@@ -67,31 +91,40 @@ class EpisodeStats:
     stage: int | None        # sub-tasks done at the end (sim); None on the real robot
 
 
-def record_episode(robot, policy: Callable[[], np.ndarray], writer: EpisodeWriter, steps: int, *,
+class Pacer:
+    """Start each step dt after the previous one; a late step restarts the schedule instead of rushing the next."""
+
+    def __init__(self, dt: float):
+        self.dt, self.deadline = dt, time.perf_counter()
+
+    def wait(self) -> None:
+        now = time.perf_counter()
+        self.deadline = max(self.deadline + self.dt, now)
+        time.sleep(self.deadline - now)
+
+
+def record_episode(robot, policy: Callable[[dict], np.ndarray], writer: EpisodeWriter, steps: int, *,
                    seed: int | None = None, realtime: bool = False) -> EpisodeStats:
-    """Reset the robot, then `steps` times: action = policy(), writer.add(obs, action), obs = robot.step(action).
+    """Reset the robot, then `steps` times: action = policy(obs), writer.add(obs, action), obs = robot.step(action).
 
     So row t pairs the observation taken before action t, and the observation after the last action is not
-    stored. `robot` is anything with the robot interface (reset/step/dt); `policy` returns the 16-D action
-    for the current step; steps must be at least 1. With `realtime` each step starts robot.dt after the
-    previous one, and a late step restarts the schedule instead of rushing the next ones. The writer is left
-    open: keeping or dropping the episode is the caller's decision.
+    stored. `robot` is anything with the robot interface (reset/step/dt); `policy` maps the current observation
+    to the 16-D action; steps must be at least 1. With `realtime` each step starts robot.dt after the previous
+    one. The writer is left open: keeping or dropping the episode is the caller's decision.
     """
     dt = robot.dt
     obs = robot.reset(seed=seed)
     starts, work = [], []
-    deadline = time.perf_counter()
+    pacer = Pacer(dt)
     for _ in range(steps):
         start = time.perf_counter()
         starts.append(start)
-        action = policy()
+        action = policy(obs)
         writer.add(obs, action)
         obs = robot.step(action)
-        now = time.perf_counter()
-        work.append(now - start)
+        work.append(time.perf_counter() - start)
         if realtime:
-            deadline = max(deadline + dt, now)
-            time.sleep(deadline - now)
+            pacer.wait()
     end = time.perf_counter()
     periods = np.diff(np.array(starts + [end]))
     return EpisodeStats(
@@ -106,21 +139,34 @@ def record_episode(robot, policy: Callable[[], np.ndarray], writer: EpisodeWrite
 # a recording session: episodes until enough are kept
 
 
+class RecordingFault(RuntimeError):
+    """A hardware fault stopped an episode; the robot was told to hold. `path` is the partial episode, if kept."""
+
+    def __init__(self, fault: HardwareError, path: Path | None, problems: list[str]):
+        self.fault, self.path, self.problems = fault, path, problems
+        kept = f"the episode so far ({path.name}) was saved, marked partial" if path else "the episode was dropped"
+        extra = "".join(f"\n  also: {p}" for p in problems)
+        super().__init__(f"{fault}\nbase sent a zero command, followers holding; {kept}{extra}")
+
+
 @dataclass
 class Session:
     """The outcome of a session, for the summary."""
     attempts: list[EpisodeStats] = field(default_factory=list)  # every recorded episode, kept or not
     files: list[Path] = field(default_factory=list)             # the episode files written
+    rerecorded: int = 0                                          # episodes dropped for a slow loop
 
     @property
     def successes(self) -> int:
-        return sum(s.success is not False for s in self.attempts)
+        return sum(s.success is not False for s in self.attempts) - self.rerecorded
 
     def summary(self, task: str, out: Path, dt: float) -> str:
         n, steps = len(self.attempts), sum(s.steps for s in self.attempts)
         seconds = sum(s.seconds for s in self.attempts)
         size = sum(path.stat().st_size for path in self.files)
-        lines = [f"{task}: {self.successes}/{n} attempts succeeded ({n - self.successes} failed)"]
+        failed = sum(s.success is False for s in self.attempts)
+        lines = [f"{task}: {n - failed}/{n} attempts succeeded ({failed} failed"
+                 + (f", {self.rerecorded} re-recorded for a slow loop)" if self.rerecorded else ")")]
         if steps:
             p99 = max(s.p99_period for s in self.attempts)
             overruns = sum(s.overruns for s in self.attempts)
@@ -131,13 +177,26 @@ class Session:
         return "\n".join(lines)
 
 
-def record_session(robot, policy: Callable[[], np.ndarray], cfg: Config, steps: int, attrs: dict, *,
-                   sim: bool, realtime: bool) -> Session:
+def ask_rerecord(stats: EpisodeStats, min_hz: float) -> bool:
+    """The operator's call on a slow episode; without a terminal to ask on, re-record (as ALOHA does)."""
+    question = f"the loop ran at {stats.hz:.1f} Hz, below {min_hz:g} Hz: re-record this episode? [Y/n] "
+    if not sys.stdin.isatty():
+        print(question + "y (no terminal)", file=sys.stderr)
+        return True
+    return input(question).strip().lower() not in ("n", "no")
+
+
+def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, steps: int, attrs: dict, *,
+                   sim: bool, realtime: bool, before_episode: Callable[[], None] | None = None,
+                   after_episode: Callable[[], None] | None = None,
+                   rerecord: Callable[[EpisodeStats, float], bool] = ask_rerecord) -> Session:
     """Record episodes into cfg.out_dir until cfg.episodes have succeeded or cfg.tries attempts are used.
 
     An episode the robot reports as failed is dropped unless cfg.keep_failed; one whose success is unknown
-    (the real robot) counts as a success. Whatever interrupts an episode (Ctrl-C, a robot fault) leaves
-    nothing of it on disk and propagates; the finished episodes stay.
+    (the real robot) counts as a success. With `realtime`, an episode that ran below cfg.min_hz is dropped
+    if rerecord(stats, min_hz) says so. Ctrl-C leaves nothing of the episode on disk and propagates. A
+    HardwareError makes the robot hold (robot.hold(), where it has one), keeps the episode so far marked
+    partial when cfg.on_fault is "save", and is raised again as RecordingFault. Finished episodes stay.
     """
     session = Session()
     bar = tqdm(total=cfg.episodes, desc=cfg.task, unit="episode")
@@ -149,38 +208,71 @@ def record_session(robot, policy: Callable[[], np.ndarray], cfg: Config, steps: 
             writer = EpisodeWriter(cfg.out_dir, robot.camera_names, compress=not cfg.raw, sim=sim,
                                    attrs={**attrs, "seed": seed} if sim else attrs)
             try:
+                if before_episode is not None:
+                    before_episode()
                 stats = record_episode(robot, policy, writer, steps, seed=seed, realtime=realtime)
+                if after_episode is not None:
+                    after_episode()
                 session.attempts.append(stats)
                 writer.attrs.update({k: v for k, v in (("success", stats.success), ("stage", stats.stage))
                                      if v is not None})
-                if stats.success is not False or cfg.keep_failed:
+                if realtime and stats.hz < cfg.min_hz and rerecord(stats, cfg.min_hz):
+                    session.rerecorded += stats.success is not False
+                elif stats.success is not False or cfg.keep_failed:
                     session.files.append(writer.close())
+            except HardwareError as fault:
+                problems = robot.hold() if hasattr(robot, "hold") else []
+                path = None
+                if cfg.on_fault == "save" and len(writer):
+                    writer.attrs.update(partial=True, fault=str(fault))
+                    path = writer.close()
+                    session.files.append(path)
+                raise RecordingFault(fault, path, problems) from fault
+            except BaseException:
+                if hasattr(robot, "hold"):  # Ctrl-C on the robot: stop the base, catch the leaders
+                    robot.hold()
+                raise
             finally:
                 writer.discard()  # no effect after close(); otherwise nothing of this attempt stays on disk
             bar.set_postfix({"ok": session.successes, "failed": len(session.attempts) - session.successes},
                             refresh=False)
-            bar.update(int(stats.success is not False))
+            bar.update(session.successes - bar.n)
     finally:
         bar.close()
     return session
 
 
+def prepare_out(cfg: Config) -> bool:
+    try:
+        cfg.out_dir.mkdir(parents=True, exist_ok=True)
+        return True
+    except OSError as e:
+        print(f"error: cannot create output folder {cfg.out_dir}: {e.strerror or e}", file=sys.stderr)
+        return False
+
+
 def record_sim(cfg: Config) -> int:
-    """Record the scripted expert in sim; exit status 0 once cfg.episodes successful episodes are written."""
+    """Record the scripted expert (or, with cfg.leaders, the real leaders) in sim; exit status 0 once
+    cfg.episodes successful episodes are written."""
     try:
         env = SimEnv(cfg.task, image_size=tuple(cfg.image_size))
     except ValueError as e:  # an unknown task: SimEnv's message names it and lists the valid ones
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        try:
-            cfg.out_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            print(f"error: cannot create output folder {cfg.out_dir}: {e.strerror or e}", file=sys.stderr)
+        if not prepare_out(cfg):
             return 1
         attrs = {"task": cfg.task, "layout": env.layout}
-        session = record_session(env, env.expert, cfg, cfg.episode_len or env.episode_len, attrs,
-                                 sim=True, realtime=False)
+        steps = cfg.episode_len or env.episode_len
+        if cfg.leaders:
+            with MobileAloha(load_config(cfg.config), followers=False, cameras=False, base=False) as leaders, \
+                    BaseKeys(sys.stdin.fileno() if sys.stdin.isatty() else None) as keys:
+                session = record_session(
+                    env, lambda obs: np.concatenate([leaders.leader_action(), keys.velocity()]), cfg, steps,
+                    {**attrs, "operator": "leaders"}, sim=True, realtime=True,
+                    before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony)
+        else:
+            session = record_session(env, lambda obs: env.expert(), cfg, steps, attrs, sim=True, realtime=False)
         print(session.summary(cfg.task, cfg.out_dir, env.dt))
         if session.successes < cfg.episodes:
             print(f"error: only {session.successes} of {cfg.episodes} episodes succeeded in "
@@ -192,28 +284,165 @@ def record_sim(cfg: Config) -> int:
 
 
 # -----------------------------------------------------------------------------
+# the real robot: record, replay, park
+
+
+def record_real(cfg: Config) -> int:
+    """Whole-body teleoperation: the leaders drive the followers, the operator backdrives the base."""
+    if not prepare_out(cfg):
+        return 1
+    with MobileAloha(load_config(cfg.config)) as aloha:
+        measured = aloha.base is not None or aloha.wheels is not None
+        if not measured:
+            print("warning: no base velocity source (base_velocity \"none\"): base_action will be zero",
+                  file=sys.stderr)
+        attrs = {"task": cfg.task, "layout": "mobile" if measured else "static"}
+        session = record_session(
+            aloha, lambda obs: np.concatenate([aloha.leader_action(), obs["base_vel"]]), cfg,
+            cfg.episode_len or REAL_EPISODE_LEN, attrs, sim=False, realtime=True,
+            after_episode=aloha.closing_ceremony)
+        print(session.summary(cfg.task, cfg.out_dir, aloha.dt))
+        print("cameras: " + ", ".join(f"{name} {cam.frames} frames, {cam.stale} stale reads, {cam.dropped} dropped"
+                                      for name, cam in aloha.cameras.items()))
+    if session.successes < cfg.episodes:
+        print(f"error: only {session.successes} of {cfg.episodes} episodes written in {len(session.attempts)} "
+              f"attempts (--max-tries {cfg.tries})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def replay_real(cfg: Config) -> int:
+    """Send an episode's recorded actions, arms and base, to the robot at 50 Hz (open loop)."""
+    with Episode(cfg.replay) as ep:
+        actions = np.concatenate([ep.action, ep.base_action], axis=1)
+    robot_cfg = load_config(cfg.config)
+    drive = robot_cfg.can_channel is not None
+    if not drive and np.abs(actions[:, 14:]).max() > 0:
+        print("warning: no can_channel in the robot configuration: the base will not move", file=sys.stderr)
+    with MobileAloha(robot_cfg, leaders=False, cameras=False, base=drive, drive_base=drive) as aloha:
+        aloha.reset()
+        pacer = Pacer(aloha.dt)
+        try:
+            for action in tqdm(actions, desc=Path(cfg.replay).name, unit="step"):
+                aloha.step(action)
+                pacer.wait()
+        except BaseException:
+            aloha.hold()
+            raise
+        aloha.closing_ceremony()
+    print(f"replayed {len(actions)} steps of {cfg.replay}")
+    return 0
+
+
+def sleep_real(cfg: Config) -> int:
+    """Every configured arm to its rest pose, torque off."""
+    robot_cfg = load_config(cfg.config)
+    leaders = robot_cfg.leader_left is not None and robot_cfg.leader_right is not None
+    with MobileAloha(robot_cfg, leaders=leaders, cameras=False, base=False) as aloha:
+        aloha.sleep()
+    print("arms parked, torque off")
+    return 0
+
+
+class BaseKeys:
+    """The base's velocity from the keyboard, for leader-arm teleoperation in sim: w/s (or up/down) change the
+    forward speed by 0.05 m/s, a/d (left/right) the turn rate by 0.1 rad/s, space stops. Terminals give no
+    key-release events, so speeds stay until changed. With fd None the base stays still."""
+
+    STEP_V, STEP_W, MAX_V, MAX_W = 0.05, 0.1, 0.5, 1.0
+    KEYS = {"w": (1, 0), "s": (-1, 0), "a": (0, 1), "d": (0, -1),
+            "\x1b[A": (1, 0), "\x1b[B": (-1, 0), "\x1b[D": (0, 1), "\x1b[C": (0, -1)}
+
+    def __init__(self, fd: int | None):
+        self.fd, self.v, self.w = fd, 0.0, 0.0
+        self._saved = None
+        self._stop = threading.Event()
+        if fd is None:
+            print("no terminal: the base stays still (drive it with w/a/s/d from a terminal)", file=sys.stderr)
+            return
+        if os.isatty(fd):
+            self._saved = termios.tcgetattr(fd)
+            tty.setcbreak(fd)
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def velocity(self) -> np.ndarray:
+        return np.array([self.v, self.w])
+
+    def press(self, key: str) -> None:
+        if key == " ":
+            self.v = self.w = 0.0
+        elif key in self.KEYS:
+            dv, dw = self.KEYS[key]
+            self.v = float(np.clip(self.v + dv * self.STEP_V, -self.MAX_V, self.MAX_V))
+            self.w = float(np.clip(self.w + dw * self.STEP_W, -self.MAX_W, self.MAX_W))
+
+    def _read(self) -> None:
+        pending = ""
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.fd], [], [], 0.05)
+            if not ready:
+                continue
+            data = os.read(self.fd, 16).decode(errors="ignore")
+            if not data:
+                return
+            pending += data
+            while pending:
+                if pending.startswith("\x1b"):
+                    if len(pending) < 3:
+                        break
+                    key, pending = pending[:3], pending[3:]
+                else:
+                    key, pending = pending[0].lower(), pending[1:]
+                self.press(key)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._saved is not None:
+            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+
+    def __enter__(self) -> "BaseKeys":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# -----------------------------------------------------------------------------
 # command line
 
 
 def parse_args(argv: Sequence[str] | None = None) -> Config:
     d = Config()
-    p = argparse.ArgumentParser(description="Record ALOHA episodes: the scripted expert in sim (--sim), "
-                                            "or the leader arms on the real robot (needs robot.py).")
-    p.add_argument("--sim", action="store_true", help="record in the PyBullet sim with the scripted expert")
+    p = argparse.ArgumentParser(description="Record ALOHA episodes by whole-body teleoperation of the real robot, "
+                                            "or in the PyBullet sim (--sim) with the scripted expert or the real "
+                                            "leader arms; replay an episode on the robot, or park the arms.")
     p.add_argument("--task", default=d.task, help="task to record (default: %(default)s)")
-    p.add_argument("--episodes", type=int, default=d.episodes, help="successful episodes to write "
-                                                                    "(default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=d.episodes, help="episodes to write (sim: successful ones; "
+                                                                    "default: %(default)s)")
     p.add_argument("--out", default=d.out, metavar="DIR", help="output folder (default: data/<task>)")
+    p.add_argument("--config", default=d.config, metavar="FILE",
+                   help="robot configuration (python robot.py config writes one; default: robot.json if present)")
+    p.add_argument("--replay", default=d.replay, metavar="FILE", help="replay this episode on the robot")
+    p.add_argument("--sleep", action="store_true", help="park the arms in their rest pose, torque off")
+    p.add_argument("--sim", action="store_true", help="record in the PyBullet sim")
+    p.add_argument("--leaders", action="store_true", help="sim: the real leader arms drive the sim; the base "
+                                                          "from the keyboard (w/a/s/d, space stops)")
     p.add_argument("--seed", type=int, default=d.seed, help="sim: attempt i uses scene seed SEED + i "
                                                             "(default: %(default)s)")
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"),
                    help="sim camera resolution (default: %(default)s)")
     p.add_argument("--raw", action="store_true", help="store raw frames instead of JPEG")
-    p.add_argument("--keep-failed", action="store_true", help="also write episodes whose expert failed")
+    p.add_argument("--keep-failed", action="store_true", help="sim: also write episodes that failed")
     p.add_argument("--max-tries", type=int, default=d.max_tries, metavar="M",
-                   help="sim: attempts before giving up (default: 2 * episodes + 5)")
+                   help="attempts before giving up (default: 2 * episodes + 5)")
     p.add_argument("--episode-len", type=int, default=d.episode_len, metavar="T",
-                   help="steps per episode (default: the task's own)")
+                   help=f"steps per episode (default: the sim task's own; {REAL_EPISODE_LEN} on the robot)")
+    p.add_argument("--min-hz", type=float, default=d.min_hz, metavar="HZ",
+                   help="offer to re-record an episode whose loop ran slower (default: %(default)s; 0: never)")
+    p.add_argument("--on-fault", choices=("save", "discard"), default=d.on_fault,
+                   help="after a hardware fault, save the episode so far marked partial, or drop it "
+                        "(default: %(default)s)")
     args = p.parse_args(argv)
     for name in ("episodes", "max_tries", "episode_len"):
         value = getattr(args, name)
@@ -221,18 +450,33 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
             p.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     if min(args.image_size) < 1:
         p.error(f"--image-size must be positive, got {args.image_size}")
+    if args.leaders and not args.sim:
+        p.error("--leaders drives the sim; add --sim (on the robot the leaders always drive)")
+    if args.sim and (args.replay or args.sleep):
+        p.error("--replay and --sleep act on the robot; for open-loop replay in sim use evaluate.py --replay")
     args.image_size = tuple(args.image_size)
     return Config(**vars(args))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = parse_args(argv)
-    if not cfg.sim:
-        print("error: the real-robot mode needs robot.py, which lands in the next issue; use --sim for now",
-              file=sys.stderr)
-        return 2
     try:
-        return record_sim(cfg)
+        if cfg.sim:
+            return record_sim(cfg)
+        if cfg.sleep:
+            return sleep_real(cfg)
+        if cfg.replay:
+            return replay_real(cfg)
+        return record_real(cfg)
+    except (ConfigError, EpisodeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except RecordingFault as e:
+        print(f"fault: {e}", file=sys.stderr)
+        return 1
+    except HardwareError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted: the episode being recorded was dropped; finished ones stay in {cfg.out_dir}",
               file=sys.stderr)

@@ -15,24 +15,28 @@ import struct
 import threading
 import time
 import tty
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 
 import can
+import cv2
+import numpy as np
 
 import robot
 
-XM430_W350 = 1020
+XM430_W350, XM540_W270, XL430_W250 = 1020, 1120, 1060
 
 
 class EmulatedServoChain:
     """Servos with the given IDs on one emulated serial port. `packets` lists every valid packet received,
     as (id, instruction, params). A servo whose torque is on reaches a written goal position at once."""
 
-    def __init__(self, ids: Iterable[int], model: int = XM430_W350, table_size: int = 700):
+    def __init__(self, ids: Iterable[int], model: int | Mapping[int, int] = XM430_W350, table_size: int = 700):
         self.tables: dict[int, bytearray] = {}
         for i in sorted(ids):
             t = bytearray(table_size)
-            t[robot.MODEL_NUMBER : robot.MODEL_NUMBER + 2] = model.to_bytes(2, "little")
+            m = model if isinstance(model, int) else model[i]
+            t[robot.MODEL_NUMBER : robot.MODEL_NUMBER + 2] = m.to_bytes(2, "little")
             t[robot.FIRMWARE_VERSION] = 52
             t[robot.ID] = i
             t[robot.BAUD_RATE] = 3
@@ -230,6 +234,7 @@ class EmulatedTracer:
         self.x = self.y = self.theta = 0.0
         self.left = self.right = 0.0  # m
         self.velocity = (0.0, 0.0)
+        self.pushed = (0.0, 0.0)  # what the operator's hands do to the base when it is not driven
         self.battery = 25.0
         self.fault_clears = 0
         self._estop, self._error = False, 0
@@ -246,6 +251,11 @@ class EmulatedTracer:
     def set_error(self, code: int) -> None:
         with self._lock:
             self._error = code
+
+    def push(self, v: float, w: float) -> None:
+        """Backdrive the base: it moves at (v, w) while no fresh command drives it."""
+        with self._lock:
+            self.pushed = (v, w)
 
     def _receive(self, msg: can.Message) -> None:
         data = bytes(msg.data)
@@ -265,7 +275,7 @@ class EmulatedTracer:
         if self.can_mode and fresh and not self._estop and self.last_command is not None:
             self.velocity = self.last_command
         else:
-            self.velocity = (0.0, 0.0)
+            self.velocity = self.pushed
         v, w = self.velocity
         self.x += v * math.cos(self.theta) * dt
         self.y += v * math.sin(self.theta) * dt
@@ -303,6 +313,124 @@ class EmulatedTracer:
         self.bus.shutdown()
 
     def __enter__(self) -> "EmulatedTracer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --- cameras, and a whole emulated Mobile ALOHA
+
+
+def make_video(path: str | Path, frames: int, size: tuple[int, int] = (48, 64), fps: float = 60) -> Path:
+    """An MJPG video to open as a camera. Frame i is flat gray (4 i) mod 256, so a reader can tell frames apart."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (size[1], size[0]))
+    for i in range(frames):
+        writer.write(np.full((*size, 3), 4 * i % 256, np.uint8))
+    writer.release()
+    return Path(path)
+
+
+ARM_IDS = (*robot.JOINT_IDS, *robot.SHADOW_IDS)
+FOLLOWER_MODELS = {i: XM540_W270 for i in ARM_IDS} | {8: XM430_W350, 9: XM430_W350}
+LEADER_MODELS = {i: XM430_W350 for i in ARM_IDS} | {8: XL430_W250, 9: XL430_W250}
+
+
+def set_arm(chain: EmulatedServoChain, spec: robot.ArmSpec, q: Sequence[float]) -> None:
+    """Put an emulated arm at joint angles q (7: six joints in rad, the gripper normalized), as a hand would."""
+    angles = [*q[:6], robot.normalized_to_gripper(spec, q[6])]
+    for i, a in zip(robot.JOINT_IDS, angles, strict=True):
+        chain.set(i, robot.PRESENT_POSITION, robot.rad_to_ticks(a), 4)
+
+
+def set_wheels(chain: EmulatedServoChain, v: float, w: float) -> None:
+    """Spin emulated wheel-encoder servos (IDs 1 left, 2 right, mirrored) as the base moving at (v, w) would."""
+    r, track = robot.WHEEL_RADIUS, robot.WHEEL_TRACK
+    left, right = (v - w * track / 2) / r, (v + w * track / 2) / r  # wheel rad/s
+    chain.set(1, robot.PRESENT_VELOCITY, round(left / robot.RAD_PER_S_PER_UNIT), 4)
+    chain.set(2, robot.PRESENT_VELOCITY, round(-right / robot.RAD_PER_S_PER_UNIT), 4)
+
+
+class EmulatedRig:
+    """A whole Mobile ALOHA: four arms on four ptys, a Tracer on a virtual CAN bus, two wheel-encoder servos and
+    three video-file cameras, with `config` pointing at all of them.
+
+    `operate(leaders, base)` starts an emulated operator that plays its part of ALOHA's opening ceremony
+    (squeezes the leader grippers once their torque is off) and then, once the leaders go limp, moves the
+    leaders along leaders(t) -> (14,) and pushes the base at base(t) -> (v, w), t in seconds since; `faults`
+    are (t, callable) run at those times."""
+
+    def __init__(self, folder: str | Path, image_size: tuple[int, int] = (48, 64), video_seconds: float = 30,
+                 base_velocity: str = "tracer"):
+        folder = Path(folder)
+        self.arms = {"follower_left": EmulatedServoChain(ARM_IDS, FOLLOWER_MODELS),
+                     "follower_right": EmulatedServoChain(ARM_IDS, FOLLOWER_MODELS),
+                     "leader_left": EmulatedServoChain(ARM_IDS, LEADER_MODELS),
+                     "leader_right": EmulatedServoChain(ARM_IDS, LEADER_MODELS)}
+        self.wheels = EmulatedServoChain([1, 2], XM430_W350)
+        self.channel = f"rig-{id(self)}"
+        self.tracer = EmulatedTracer(self.channel)
+        self.videos = {cam: make_video(folder / f"{cam}.avi", round(60 * video_seconds), image_size)
+                       for cam in ("cam_high", "cam_left_wrist", "cam_right_wrist")}
+        self.config = robot.RobotConfig(
+            **{name: chain.port for name, chain in self.arms.items()},
+            cameras={cam: str(path) for cam, path in self.videos.items()}, camera_size=list(image_size),
+            can_channel=self.channel, can_interface="virtual", base_velocity=base_velocity,
+            wheels_port=self.wheels.port, move_seconds=0.1)
+        self.started = threading.Event()  # set when the operator starts teleoperating
+        self.times: list[float] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def write_config(self, path: str | Path) -> Path:
+        self.config.save(path)
+        return Path(path)
+
+    def operate(self, leaders: Callable[[float], np.ndarray], base: Callable[[float], tuple[float, float]],
+                faults: Sequence[tuple[float, Callable[[], None]]] = ()) -> None:
+        self._thread = threading.Thread(target=self._operate, args=(leaders, base, sorted(faults, key=lambda f: f[0])),
+                                        daemon=True)
+        self._thread.start()
+
+    def _operate(self, leaders, base, faults) -> None:
+        left, right = self.arms["leader_left"], self.arms["leader_right"]
+        while not self._stop.is_set():  # each episode: the ceremony, then teleoperation until the leaders stiffen
+            gripper = robot.JOINT_IDS[-1]
+            while not self._stop.is_set() and not (left.get(gripper, robot.TORQUE_ENABLE, 1) == 0
+                                                   and right.get(gripper, robot.TORQUE_ENABLE, 1) == 0
+                                                   and left.get(1, robot.TORQUE_ENABLE, 1) == 1):
+                time.sleep(0.002)
+            for chain in (left, right):  # squeeze
+                chain.set(gripper, robot.PRESENT_POSITION, robot.rad_to_ticks(robot.MASTER_GRIPPER_JOINT_CLOSE), 4)
+            while not self._stop.is_set() and (left.get(1, robot.TORQUE_ENABLE, 1)
+                                               or right.get(1, robot.TORQUE_ENABLE, 1)):
+                time.sleep(0.002)
+            t0, pending = time.monotonic(), list(faults)
+            self.started.set()
+            while not self._stop.is_set() and not left.get(1, robot.TORQUE_ENABLE, 1):
+                t = time.monotonic() - t0
+                q = np.asarray(leaders(t), dtype=float)
+                set_arm(left, robot.WX250S, q[:7])
+                set_arm(right, robot.WX250S, q[7:14])
+                v, w = base(t)
+                self.tracer.push(v, w)
+                set_wheels(self.wheels, v, w)
+                while pending and pending[0][0] <= t:
+                    pending.pop(0)[1]()
+                self.times.append(t)
+                time.sleep(0.002)
+            self.tracer.push(0.0, 0.0)
+            set_wheels(self.wheels, 0.0, 0.0)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        for chain in (*self.arms.values(), self.wheels):
+            chain.close()
+        self.tracer.close()
+
+    def __enter__(self) -> "EmulatedRig":
         return self
 
     def __exit__(self, *exc) -> None:

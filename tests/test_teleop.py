@@ -47,8 +47,8 @@ class FakeRobot:
 
 
 def policy_for(robot: FakeRobot):
-    """Action k is 100 + k, computed from the robot's latest observation."""
-    return lambda: np.full(16, 100 + robot.k, np.float32)
+    """Action k is 100 + k, computed from the observation the loop passes (which must be the latest)."""
+    return lambda obs: np.full(16, 100 + obs["qpos"][0], np.float32)
 
 
 def files_in(folder: Path) -> list[str]:
@@ -186,9 +186,13 @@ def test_output_folder_that_cannot_be_created(tmp_path, capsys):
     assert rc == 1 and "cannot create output folder" in capsys.readouterr().err
 
 
-def test_real_robot_mode_is_not_there_yet(capsys):
-    assert teleop.main(["--task", "transfer_cube"]) == 2
-    assert "robot.py" in capsys.readouterr().err
+def test_real_robot_mode_without_a_robot_names_the_missing_port(tmp_path, capsys):
+    config = tmp_path / "robot.json"
+    config.write_text('{"follower_left": "%s"}' % (tmp_path / "ttyDXL_nowhere"))
+    assert teleop.main(["--task", "t", "--out", str(tmp_path / "out"), "--config", str(config)]) == 1
+    err = capsys.readouterr().err
+    assert "follower_left arm" in err and "ttyDXL_nowhere" in err
+    assert files_in(tmp_path / "out") == []
 
 
 # -----------------------------------------------------------------------------

@@ -1,0 +1,140 @@
+"""Cameras, wheel encoders, the robot configuration, `python robot.py scan` and MobileAloha, against emulated
+devices: video files as cameras, pty servo chains, a Tracer on a virtual CAN bus."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+import robot
+from tests.emulators import EmulatedRig, EmulatedServoChain, make_video, set_wheels
+
+# -----------------------------------------------------------------------------
+# cameras
+
+
+def test_camera_gives_the_newest_frame_and_counts_stale_and_dropped_frames(tmp_path):
+    video = make_video(tmp_path / "cam.avi", 120, (48, 64))  # 2 s at 60 fps
+    cam = robot.Camera("cam_high", str(video), (48, 64))
+    try:
+        first = cam.read()
+        assert first.shape == (48, 64, 3) and first.dtype == np.uint8
+        again = cam.read()  # no new frame can have come in between
+        assert cam.stale >= 1 and again is first
+        time.sleep(0.2)  # about 12 frames arrive; all but the newest are never read
+        later = cam.read()
+        assert int(later[0, 0, 0]) > int(first[0, 0, 0]) and cam.dropped >= 5
+    finally:
+        cam.close()
+
+
+def test_a_camera_that_stops_raises_instead_of_repeating_its_last_frame(tmp_path):
+    video = make_video(tmp_path / "short.avi", 6, (48, 64))  # 0.1 s of video
+    cam = robot.Camera("cam_left_wrist", str(video), (48, 64), timeout=0.2)
+    try:
+        time.sleep(0.5)
+        with pytest.raises(robot.CameraError, match=r"camera cam_left_wrist \(.*short.avi\): no new frame for"):
+            cam.read()
+    finally:
+        cam.close()
+
+
+def test_camera_errors_name_the_camera_and_what_was_expected(tmp_path):
+    with pytest.raises(robot.CameraError, match=r"cam_high \(.*nowhere\): no such device or file"):
+        robot.Camera("cam_high", str(tmp_path / "nowhere"))
+    video = make_video(tmp_path / "small.avi", 30, (48, 64))
+    with pytest.raises(robot.CameraError, match="delivers 64x48 frames, configured for 640x480"):
+        robot.Camera("cam_high", str(video), (480, 640))
+
+
+# -----------------------------------------------------------------------------
+# wheel encoders
+
+
+def test_wheel_encoders_give_the_base_velocity():
+    with EmulatedServoChain([1, 2]) as chain, robot.DynamixelBus(chain.port) as bus:
+        wheels = robot.WheelEncoders(bus)
+        for v, w in ((0.3, 0.0), (0.0, 0.5), (-0.2, -0.3)):
+            set_wheels(chain, v, w)
+            np.testing.assert_allclose(wheels.velocity(), (v, w), atol=0.01)
+        chain.silence(2)
+        with pytest.raises(robot.DynamixelError, match="wheel encoders: servo 2 on"):
+            wheels.velocity()
+
+
+# -----------------------------------------------------------------------------
+# the configuration file
+
+
+def test_config_round_trips_and_bad_fields_are_named(tmp_path, capsys):
+    path = tmp_path / "robot.json"
+    assert robot.main(["config", "--out", str(path)]) == 0
+    assert robot.RobotConfig.load(path) == robot.RobotConfig()
+    assert robot.main(["config", "--out", str(path)]) == 1  # never replaced
+    data = json.loads(path.read_text())
+
+    def load(**changes):
+        path.write_text(json.dumps({**data, **changes}))
+        return robot.RobotConfig.load(path)
+
+    assert load(can_channel=None, base_velocity="wheels").can_channel is None
+    with pytest.raises(robot.ConfigError, match=r"robot.json: unknown field 'camera'; fields are leader_left"):
+        load(camera="/dev/video0")
+    with pytest.raises(robot.ConfigError, match=r"field 'baudrate' must be an integer, got '1M'"):
+        load(baudrate="1M")
+    with pytest.raises(robot.ConfigError, match=r"field 'joint_ids' must be a list of integers"):
+        load(joint_ids=[1, "two"])
+    with pytest.raises(robot.ConfigError, match=r"'joint_ids' needs 7 IDs"):
+        load(joint_ids=[1, 2, 3])
+    with pytest.raises(robot.ConfigError, match=r"'base_velocity' \"tracer\" needs 'can_channel'"):
+        load(can_channel=None)
+    path.write_text('{"baudrate": 1000000,\n "cameras": }')
+    with pytest.raises(robot.ConfigError, match=r"robot.json: not valid JSON \(line 2, column 13"):
+        robot.RobotConfig.load(path)
+
+
+# -----------------------------------------------------------------------------
+# scan, and the whole robot
+
+
+@pytest.fixture
+def rig(tmp_path):
+    with EmulatedRig(tmp_path) as r:
+        yield r
+
+
+def test_scan_lists_servos_per_port_and_the_cameras(rig, tmp_path, capsys):
+    config = rig.write_config(tmp_path / "robot.json")
+    assert robot.main(["scan", "--config", str(config), "--ports", rig.wheels.port]) == 0
+    out = capsys.readouterr().out
+    lines = {line.split(":")[0].strip(): line for line in out.splitlines()}
+    follower = lines[f"{rig.arms['follower_left'].port} [follower_left]"]
+    assert "1 XM540-W270" in follower and "9 XM430-W350" in follower and "ViperX 300s follower" in follower
+    assert "WidowX 250s leader" in lines[f"{rig.arms['leader_right'].port} [leader_right]"]
+    assert "1 XM430-W350, 2 XM430-W350  -> wheel encoders?" in lines[f"{rig.wheels.port} [wheels_port]"]
+    assert f"{rig.videos['cam_high']} [cam_high]: 64x48 frames" in out
+
+
+def test_opening_ceremony_then_steps(rig):
+    start = np.array([*robot.START_ARM_POSE, 0.4] * 2)
+    rig.operate(lambda t: start, lambda t: (0.25, -0.1))
+    with robot.MobileAloha(rig.config) as aloha:
+        assert aloha.camera_names == ("cam_high", "cam_left_wrist", "cam_right_wrist") and aloha.dt == 0.02
+        obs = aloha.reset()
+        follower, leader = rig.arms["follower_left"], rig.arms["leader_left"]
+        assert follower.reboots[9] == 1 and follower.get(9, robot.OPERATING_MODE, 1) == 5  # current-based position
+        assert follower.get(9, robot.CURRENT_LIMIT, 2) == 300 and follower.get(2, robot.DRIVE_MODE, 1) == 1
+        assert all(leader.get(i, robot.TORQUE_ENABLE, 1) == 0 for i in robot.JOINT_IDS)  # limp for the operator
+        np.testing.assert_allclose(obs["qpos"][:6], robot.START_ARM_POSE, atol=2e-3)
+        assert obs["qpos"][6] == pytest.approx(0.0, abs=0.02)  # follower grippers closed
+        assert {k: v.shape for k, v in obs["images"].items()} == {c: (48, 64, 3) for c in aloha.camera_names}
+        assert rig.started.wait(2)
+        time.sleep(0.1)
+        action = np.concatenate([aloha.leader_action(), [0.5, 0.5]])
+        np.testing.assert_allclose(action[:14], start, atol=2e-3)
+        obs = aloha.step(action)
+        np.testing.assert_allclose(obs["base_vel"], (0.25, -0.1), atol=1e-3)  # measured, not the command
+        assert rig.tracer.commands == []  # teleoperation only listens to the base
+        with pytest.raises(ValueError, match="16 finite numbers"):
+            aloha.step(np.full(16, np.nan))
