@@ -211,7 +211,11 @@ class DynamixelError(HardwareError):
 
 
 class _CorruptReply(Exception):
-    """A reply that arrived broken (bad header, length or CRC): worth asking again."""
+    """A reply that arrived broken (bad header, length or CRC): worth asking again. `servo_id`: whose it was."""
+
+    def __init__(self, message: str, servo_id: int | None = None):
+        super().__init__(message)
+        self.servo_id = servo_id
 
 
 class DynamixelBus:
@@ -311,13 +315,13 @@ class DynamixelBus:
             try:
                 replies = self._read_statuses(reply_ids)
             except _CorruptReply as e:
-                reason = e
+                reason, culprit = e, e.servo_id if e.servo_id is not None else dxl_id
                 continue
             for i in reply_ids:
                 self._check_error(i, *replies[i], allow_alert=allow_alert)
             return {i: replies[i][1] for i in reply_ids}
-        raise DynamixelError(f"servo {dxl_id} on {self.port}: corrupted reply after {self.retries + 1} attempts "
-                             f"({reason})", servo_id=dxl_id, port=self.port)
+        raise DynamixelError(f"servo {culprit} on {self.port}: corrupted reply after {self.retries + 1} attempts "
+                             f"({reason})", servo_id=culprit, port=self.port)
 
     def _read_statuses(self, reply_ids: list[int]) -> dict[int, tuple[int, bytes]]:
         """{id: (error, params)} for each expected ID, in whatever order they arrive."""
@@ -328,7 +332,8 @@ class DynamixelBus:
             try:
                 sid, error, data = parse_status(packet)
             except ValueError as e:
-                raise _CorruptReply(str(e)) from None
+                sid = packet[4] if len(packet) > 4 and packet[4] in waiting else waiting[0]
+                raise _CorruptReply(str(e), sid) from None
             if sid not in waiting:
                 raise _CorruptReply(f"reply from unexpected ID {sid}")
             replies[sid] = (error, data)
@@ -350,7 +355,7 @@ class DynamixelBus:
                 length = self._rx[5] | self._rx[6] << 8
                 if not 4 <= length <= 1024:
                     del self._rx[:1]
-                    raise _CorruptReply(f"implausible length {length}")
+                    raise _CorruptReply(f"implausible length {length}", waiting_for)
                 if len(self._rx) >= 7 + length:
                     packet = bytes(self._rx[: 7 + length])
                     del self._rx[: 7 + length]
@@ -360,7 +365,7 @@ class DynamixelBus:
                 need = 7 - len(self._rx)
             if time.monotonic() > deadline:
                 if got_bytes:
-                    raise _CorruptReply("incomplete or headerless reply")
+                    raise _CorruptReply("incomplete or headerless reply", waiting_for)
                 raise DynamixelError(f"servo {waiting_for} on {self.port}: no answer within {self.timeout * 1e3:.0f} "
                                      "ms (powered? right ID and baud rate?)", servo_id=waiting_for, port=self.port)
             chunk = self.ser.read(need)
@@ -1203,9 +1208,10 @@ class MobileAloha:
         return problems
 
     def sleep(self, duration: float = 2.0) -> None:
-        """Every arm to its rest pose, then torque off: ready for power-off."""
+        """Every arm to its rest pose, then torque off: ready for power-off. Arms are stiffened where they are
+        first (torque may be off after power-on); modes are not touched, since that would drop a holding arm."""
         arms = [*self.followers.values(), *self.leaders.values()]
-        for arm in self.leaders.values():
+        for arm in arms:
             arm.hold()
         move_arms(arms, [arm.rest_target() for arm in arms], duration)
         for arm in arms:

@@ -314,7 +314,7 @@ def record_real(cfg: Config) -> int:
 def replay_real(cfg: Config) -> int:
     """Send an episode's recorded actions, arms and base, to the robot at 50 Hz (open loop)."""
     with Episode(cfg.replay) as ep:
-        actions = np.concatenate([ep.action, ep.base_action], axis=1)
+        actions = ep.action  # (T, 16): arms, then the base
     robot_cfg = load_config(cfg.config)
     drive = robot_cfg.can_channel is not None
     if not drive and np.abs(actions[:, 14:]).max() > 0:

@@ -392,16 +392,21 @@ class EmulatedRig:
                                         daemon=True)
         self._thread.start()
 
+    def _ceremony_waits(self) -> bool:
+        """Both leaders stiff but for their grippers: the opening ceremony waits for the squeeze."""
+        return all(c.get(robot.JOINT_IDS[-1], robot.TORQUE_ENABLE, 1) == 0 and c.get(1, robot.TORQUE_ENABLE, 1) == 1
+                   for c in (self.arms["leader_left"], self.arms["leader_right"]))
+
     def _operate(self, leaders, base, faults) -> None:
         left, right = self.arms["leader_left"], self.arms["leader_right"]
         while not self._stop.is_set():  # each episode: the ceremony, then teleoperation until the leaders stiffen
-            gripper = robot.JOINT_IDS[-1]
-            while not self._stop.is_set() and not (left.get(gripper, robot.TORQUE_ENABLE, 1) == 0
-                                                   and right.get(gripper, robot.TORQUE_ENABLE, 1) == 0
-                                                   and left.get(1, robot.TORQUE_ENABLE, 1) == 1):
+            since = None  # the ceremony's wait lasts; the same register state in passing between writes does not
+            while not self._stop.is_set() and (since is None or time.monotonic() - since < 0.1):
+                since = (since or time.monotonic()) if self._ceremony_waits() else None
                 time.sleep(0.002)
             for chain in (left, right):  # squeeze
-                chain.set(gripper, robot.PRESENT_POSITION, robot.rad_to_ticks(robot.MASTER_GRIPPER_JOINT_CLOSE), 4)
+                closed = robot.rad_to_ticks(robot.MASTER_GRIPPER_JOINT_CLOSE)
+                chain.set(robot.JOINT_IDS[-1], robot.PRESENT_POSITION, closed, 4)
             while not self._stop.is_set() and (left.get(1, robot.TORQUE_ENABLE, 1)
                                                or right.get(1, robot.TORQUE_ENABLE, 1)):
                 time.sleep(0.002)
