@@ -7,6 +7,7 @@ runs in a fresh process so that its peak memory is its own.
     python bench.py --only train --presets tiny cpu --image-size 120 160 --steps 5
     python bench.py --only infer --device cuda       # latency per query at 120x160 and 480x640
     python bench.py --only data --data data/mobile_handover --workers 0 2
+    python bench.py --only teleop --teleop-steps 500   # the 50 Hz recording loop against an emulated robot
 """
 
 from __future__ import annotations
@@ -121,6 +122,33 @@ def bench_data(folder: str | None, workers: int, batches: int, batch: int, size)
     return {"what": "data", "workers": workers, "batch": batch, "samples_per_s": batches * batch / s}
 
 
+def bench_teleop(size: tuple[int, int], steps: int, episodes: int, latency: float) -> dict:
+    """teleop.py's real-robot session against the emulated Mobile ALOHA of the tests (four pty servo chains, a
+    Tracer on a virtual CAN bus, three video files as cameras at `size`), recording JPEG episodes at 50 Hz.
+    With `latency` > 0 each servo reply is delayed as on a real bus: the USB latency timer plus wire time."""
+    import teleop
+    from robot import MobileAloha
+    from tests.emulators import EmulatedRig
+
+    start = np.array([0.0, -0.96, 1.16, 0.0, -0.3, 0.0, 0.1] * 2)
+    with tempfile.TemporaryDirectory() as tmp, \
+            EmulatedRig(tmp, size, video_seconds=episodes * (steps * 0.02 + 2) + 5, textured=True,
+                        latency=latency, baudrate=1e6 if latency else None) as rig:
+        rig.operate(lambda t: start + 0.2 * np.sin(2 * np.pi * 0.5 * t), lambda t: (0.2, 0.1))
+        cfg = teleop.Config(task="bench", episodes=episodes, out=f"{tmp}/out", episode_len=steps, min_hz=0)
+        with MobileAloha(rig.config) as aloha:
+            session = teleop.record_session(
+                aloha, lambda obs: np.concatenate([aloha.leader_action(), obs["base_vel"]]), cfg, steps,
+                {"task": "bench"}, sim=False, realtime=True, after_episode=aloha.closing_ceremony)
+            cams = {name: (c.frames, c.stale, c.dropped) for name, c in aloha.cameras.items()}
+        a = session.attempts
+        return {"what": "teleop", "image_size": list(size), "steps": steps, "episodes": len(a), "latency": latency,
+                "hz": [s.hz for s in a], "mean_period_ms": [1e3 * s.seconds / s.steps for s in a],
+                "p99_period_ms": [1e3 * s.p99_period for s in a], "jitter_ms": [1e3 * s.jitter for s in a],
+                "busy_ms": [1e3 * s.busy for s in a], "overruns": [s.overruns for s in a], "cameras": cams,
+                "mb_per_episode": sum(p.stat().st_size for p in session.files) / 1e6 / len(a)}
+
+
 def run_one(args) -> dict:
     device = pick_device(args.device)
     torch.set_num_threads(args.threads)
@@ -128,13 +156,16 @@ def run_one(args) -> dict:
         return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, args.bf16, args.batch_size)
     if args.one == "infer":
         return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, args.bf16)
+    if args.one == "teleop":
+        return bench_teleop(tuple(args.image_size), args.teleop_steps, args.teleop_episodes, args.bus_latency[0])
     return bench_data(args.data, args.workers[0], args.batches, args.batch_size or 8,
                       tuple(args.image_size) if args.image_size else None)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", choices=["train", "infer", "data"], nargs="*", default=["train", "infer", "data"])
+    p.add_argument("--only", choices=["train", "infer", "data", "teleop"], nargs="*",
+                   default=["train", "infer", "data", "teleop"])
     p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
     p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")
@@ -146,9 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=int, default=20)
     p.add_argument("--device", default="auto")
     p.add_argument("--threads", type=int, default=torch.get_num_threads())
+    p.add_argument("--teleop-steps", type=int, default=500, help="steps per teleop episode")
+    p.add_argument("--teleop-episodes", type=int, default=3)
+    p.add_argument("--bus-latency", type=float, nargs="+", default=[0.0, 0.001], metavar="S",
+                   help="teleop: emulated USB latency per servo reply (plus 1 Mbps wire time when > 0)")
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--json", action="store_true", help="print one JSON object per measurement")
-    p.add_argument("--one", choices=["train", "infer", "data"], help=argparse.SUPPRESS)  # a child process
+    p.add_argument("--one", choices=["train", "infer", "data", "teleop"], help=argparse.SUPPRESS)  # a child process
     args = p.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(args)))
@@ -171,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
         for w in args.workers:
             jobs.append(["--one", "data", "--workers", str(w), "--batches", str(args.batches)]
                         + (["--data", args.data] if args.data else []) + ["--image-size", *map(str, size)])
+    if "teleop" in args.only:
+        for hw, latency in ((hw, lat) for hw in ((48, 64), (480, 640)) for lat in args.bus_latency):
+            jobs.append(["--one", "teleop", "--image-size", *map(str, hw), "--teleop-steps", str(args.teleop_steps),
+                         "--teleop-episodes", str(args.teleop_episodes), "--bus-latency", str(latency)])
     for job in jobs:
         res = subprocess.run([sys.executable, __file__, *job, *common], capture_output=True, text=True)
         if res.returncode:
@@ -186,6 +225,14 @@ def main(argv: list[str] | None = None) -> int:
         elif r["what"] == "infer":
             print(f"infer  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch 1  "
                   f"{'bf16 ' if r['bf16'] else ''}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
+        elif r["what"] == "teleop":
+            frames = ", ".join(f"{n} {f} frames {s} stale {d} dropped" for n, (f, s, d) in r["cameras"].items())
+            print(f"teleop {r['image_size'][0]}x{r['image_size'][1]} cameras, bus latency {1e3 * r['latency']:g} ms, "
+                  f"{r['episodes']} x {r['steps']} steps: "
+                  f"{np.mean(r['hz']):.2f} Hz, mean period {np.mean(r['mean_period_ms']):.2f} ms, "
+                  f"p99 period {max(r['p99_period_ms']):.2f} ms, jitter (std) {np.mean(r['jitter_ms']):.2f} ms, "
+                  f"work {np.mean(r['busy_ms']):.2f} ms/step, overruns {sum(r['overruns'])}, "
+                  f"{r['mb_per_episode']:.1f} MB/episode; {frames}")
         else:
             print(f"data   workers {r['workers']}  batch {r['batch']}  {r['samples_per_s']:.0f} samples/s")
         sys.stdout.flush()

@@ -84,10 +84,14 @@ class EpisodeSet:
     """
 
     def __init__(self, dirs: list[str], cameras: tuple[str, ...] | None = None):
-        self.paths = find_episodes(dirs)
+        self.paths, self.partial = [], []
         self.qpos, self.action, self.seeds, self.tasks = [], [], [], []
-        for path in self.paths:
+        for path in find_episodes(dirs):
             with Episode(path) as ep:
+                if ep.attrs.get("partial"):  # cut short by a hardware fault (teleop.py): not a demonstration
+                    self.partial.append(path)
+                    continue
+                self.paths.append(path)
                 if cameras is None:
                     cameras = tuple(c for c in ep.camera_names if c != "cam_low")
                 missing = [c for c in cameras if c not in ep.camera_names]
@@ -97,6 +101,11 @@ class EpisodeSet:
                 self.action.append(ep.action)
                 self.seeds.append(ep.attrs.get("seed"))
                 self.tasks.append(ep.attrs.get("task"))
+        if self.partial:
+            print(f"skipping {len(self.partial)} partial episodes (cut short by a fault): "
+                  + ", ".join(str(p) for p in self.partial), file=sys.stderr)
+        if not self.paths:
+            raise EpisodeError(f"{', '.join(map(str, dirs))}: every episode is partial; nothing to train on")
         self.cameras = cameras
         self.lengths = np.array([len(q) for q in self.qpos])
         self._open: tuple[int, dict[int, Episode]] = (-1, {})

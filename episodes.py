@@ -530,7 +530,7 @@ def _one_or_mixed(values: set) -> str:
 def _info(dirs: Sequence[str]) -> None:
     for folder in dirs:
         paths = find_episodes(folder)
-        lengths, cameras, shapes, kinds, sims = [], set(), set(), set(), set()
+        lengths, cameras, shapes, kinds, sims, partial = [], set(), set(), set(), set(), 0
         lo, hi = np.full(ACTION_DIM, np.inf), np.full(ACTION_DIM, -np.inf)
         for path in paths:
             with Episode(path) as ep:
@@ -539,6 +539,7 @@ def _info(dirs: Sequence[str]) -> None:
                 shapes.add("x".join(map(str, ep.image_shape)))
                 kinds.add("JPEG-compressed" if ep.compressed else "raw")
                 sims.add(ep.sim)
+                partial += bool(ep.attrs.get("partial"))
                 lo, hi = np.minimum(lo, ep.action.min(0)), np.maximum(hi, ep.action.max(0))
         steps = sum(lengths)
         size = sum(path.stat().st_size for path in paths)
@@ -548,6 +549,8 @@ def _info(dirs: Sequence[str]) -> None:
         print(f"  cameras  {_one_or_mixed(cameras)}")
         print(f"  images   {_one_or_mixed(shapes)}, {_one_or_mixed(kinds)}")
         print(f"  sim      {_one_or_mixed(sims)}")
+        if partial:
+            print(f"  partial  {partial} (cut short by a hardware fault while recording; training skips them)")
         print(f"  {'action':<20}{'min':>10}{'max':>10}")
         for name, a, b in zip(ACTION_NAMES, lo, hi, strict=True):
             print(f"  {name:<20}{a:>10.4f}{b:>10.4f}")
@@ -569,7 +572,8 @@ def _check(dirs: Sequence[str]) -> int:
                 bad += 1
                 print("\n".join(f"BAD {problem}" for problem in problems))
             else:
-                print(f"OK  {path}")
+                with Episode(path) as ep:
+                    print(f"OK  {path}" + ("  (partial: cut short by a fault)" if ep.attrs.get("partial") else ""))
     missing = f", {unusable} folders missing or empty" if unusable else ""
     print(f"{checked} files checked, {bad} bad{missing}")
     return 1 if bad or unusable else 0

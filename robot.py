@@ -26,6 +26,7 @@ import time
 import types
 import typing
 from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -1079,6 +1080,8 @@ class MobileAloha:
         self.base: TracerBase | None = None
         self.wheels: WheelEncoders | None = None
         self._buses: list[DynamixelBus] = []
+        # each arm has its own U2D2, so the two arms of a pair are read at once: a read mostly waits on USB
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="arm-read")
         if drive_base and cfg.can_channel is None:
             raise ConfigError("driving the base needs 'can_channel' in the robot configuration")
         try:
@@ -1140,9 +1143,14 @@ class MobileAloha:
 
     def observation(self) -> dict:
         zeros = (np.zeros(7),) * 3
-        left, right = (self.followers[s].read() if s in self.followers else zeros for s in SIDES)
+        reads = {s: self._pool.submit(self.followers[s].read) for s in SIDES if s in self.followers}
+        try:
+            base_vel = self.base_velocity()
+        finally:
+            wait(reads.values())  # a bus is never left busy in the background when something raises
+        left, right = (reads[s].result() if s in reads else zeros for s in SIDES)
         qpos, qvel, effort = (np.concatenate([a, b]) for a, b in zip(left, right, strict=True))
-        return {"qpos": qpos, "qvel": qvel, "effort": effort, "base_vel": self.base_velocity(),
+        return {"qpos": qpos, "qvel": qvel, "effort": effort, "base_vel": base_vel,
                 "images": {name: cam.read() for name, cam in self.cameras.items()}}
 
     def base_velocity(self) -> np.ndarray:
@@ -1157,7 +1165,9 @@ class MobileAloha:
 
     def leader_action(self) -> np.ndarray:
         """The 14 leader joints in the qpos layout, grippers normalized from the leader's servo angle."""
-        return np.concatenate([self.leaders[s].read()[0] for s in SIDES])
+        reads = [self._pool.submit(self.leaders[s].read) for s in SIDES]
+        wait(reads)  # both done before either raises, so no bus is left busy in the background
+        return np.concatenate([r.result()[0] for r in reads])
 
     # ---- ceremonies
 
@@ -1227,6 +1237,7 @@ class MobileAloha:
             except Exception as e:  # close everything, report the first failure
                 errors.append(e)
         self.base, self.cameras, self._buses = None, {}, []
+        self._pool.shutdown(wait=True)
         if errors:
             raise errors[0]
 

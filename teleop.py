@@ -87,6 +87,7 @@ class EpisodeStats:
     p99_period: float        # 99th percentile of the step period, s
     jitter: float            # standard deviation of the step period, s
     overruns: int            # steps whose work (policy + write + robot step) took longer than the robot's dt
+    busy: float              # mean work per step, s (1 / busy is the rate ALOHA's recorder reports)
     success: bool | None     # the robot's own verdict at the end (sim); None where it cannot tell (real robot)
     stage: int | None        # sub-tasks done at the end (sim); None on the real robot
 
@@ -130,7 +131,7 @@ def record_episode(robot, policy: Callable[[dict], np.ndarray], writer: EpisodeW
     return EpisodeStats(
         steps=steps, seconds=end - starts[0], hz=steps / (end - starts[0]),
         p99_period=float(np.percentile(periods, 99)), jitter=float(periods.std()),
-        overruns=int(np.sum(np.array(work) > dt)),
+        overruns=int(np.sum(np.array(work) > dt)), busy=float(np.mean(work)),
         success=None if "success" not in obs else bool(obs["success"]),
         stage=None if "stage" not in obs else int(obs["stage"]))
 

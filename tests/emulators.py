@@ -31,7 +31,11 @@ class EmulatedServoChain:
     """Servos with the given IDs on one emulated serial port. `packets` lists every valid packet received,
     as (id, instruction, params). A servo whose torque is on reaches a written goal position at once."""
 
-    def __init__(self, ids: Iterable[int], model: int | Mapping[int, int] = XM430_W350, table_size: int = 700):
+    def __init__(self, ids: Iterable[int], model: int | Mapping[int, int] = XM430_W350, table_size: int = 700,
+                 latency: float = 0.0, baudrate: float | None = None):
+        """`latency` (s) and `baudrate` delay each reply as a real bus would: the USB adapter's latency timer
+        (1 ms with ALOHA's udev rule, 16 ms by default) plus 10 bits per byte on the wire. Off by default."""
+        self.latency, self.baudrate = latency, baudrate
         self.tables: dict[int, bytearray] = {}
         for i in sorted(ids):
             t = bytearray(table_size)
@@ -152,7 +156,10 @@ class EmulatedServoChain:
                     self.packets.append((packet[4], body[0], body[1:]))
                     replies = self._handle(packet[4], body[0], body[1:])
                 if replies:
-                    os.write(self._master, b"".join(replies))
+                    data = b"".join(replies)
+                    if self.latency or self.baudrate:
+                        time.sleep(self.latency + (10 * (total + len(data)) / self.baudrate if self.baudrate else 0))
+                    os.write(self._master, data)
 
     def _handle(self, dxl_id: int, inst: int, params: bytes) -> list[bytes]:
         """Carry out one instruction; return the status packets to send, in ID order."""
@@ -322,11 +329,19 @@ class EmulatedTracer:
 # --- cameras, and a whole emulated Mobile ALOHA
 
 
-def make_video(path: str | Path, frames: int, size: tuple[int, int] = (48, 64), fps: float = 60) -> Path:
-    """An MJPG video to open as a camera. Frame i is flat gray (4 i) mod 256, so a reader can tell frames apart."""
+def make_video(path: str | Path, frames: int, size: tuple[int, int] = (48, 64), fps: float = 60,
+               textured: bool = False) -> Path:
+    """An MJPG video to open as a camera. Frame i is flat gray (4 i) mod 256, so a reader can tell frames apart;
+    `textured` adds a drifting pattern with detail, which costs a JPEG encoder about what a real scene does."""
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (size[1], size[0]))
+    rng = np.random.default_rng(0)
+    detail = rng.integers(0, 48, (*size, 3)).astype(np.float32) if textured else 0
+    y, x = np.mgrid[: size[0], : size[1]].astype(np.float32)
     for i in range(frames):
-        writer.write(np.full((*size, 3), 4 * i % 256, np.uint8))
+        frame = np.full((*size, 3), 4 * i % 256, np.float32)
+        if textured:
+            frame = 100 + 60 * np.sin((x + 3 * i) / 23.0)[..., None] * np.cos(y / 17.0)[..., None] + detail
+        writer.write(np.clip(frame, 0, 255).astype(np.uint8))
     writer.release()
     return Path(path)
 
@@ -361,16 +376,18 @@ class EmulatedRig:
     are (t, callable) run at those times."""
 
     def __init__(self, folder: str | Path, image_size: tuple[int, int] = (48, 64), video_seconds: float = 30,
-                 base_velocity: str = "tracer"):
+                 base_velocity: str = "tracer", textured: bool = False, latency: float = 0.0,
+                 baudrate: float | None = None):
         folder = Path(folder)
-        self.arms = {"follower_left": EmulatedServoChain(ARM_IDS, FOLLOWER_MODELS),
-                     "follower_right": EmulatedServoChain(ARM_IDS, FOLLOWER_MODELS),
-                     "leader_left": EmulatedServoChain(ARM_IDS, LEADER_MODELS),
-                     "leader_right": EmulatedServoChain(ARM_IDS, LEADER_MODELS)}
-        self.wheels = EmulatedServoChain([1, 2], XM430_W350)
+        bus = {"latency": latency, "baudrate": baudrate}
+        self.arms = {"follower_left": EmulatedServoChain(ARM_IDS, FOLLOWER_MODELS, **bus),
+                     "follower_right": EmulatedServoChain(ARM_IDS, FOLLOWER_MODELS, **bus),
+                     "leader_left": EmulatedServoChain(ARM_IDS, LEADER_MODELS, **bus),
+                     "leader_right": EmulatedServoChain(ARM_IDS, LEADER_MODELS, **bus)}
+        self.wheels = EmulatedServoChain([1, 2], XM430_W350, **bus)
         self.channel = f"rig-{id(self)}"
         self.tracer = EmulatedTracer(self.channel)
-        self.videos = {cam: make_video(folder / f"{cam}.avi", round(60 * video_seconds), image_size)
+        self.videos = {cam: make_video(folder / f"{cam}.avi", round(60 * video_seconds), image_size, textured=textured)
                        for cam in ("cam_high", "cam_left_wrist", "cam_right_wrist")}
         self.config = robot.RobotConfig(
             **{name: chain.port for name, chain in self.arms.items()},

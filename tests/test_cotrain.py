@@ -200,3 +200,18 @@ def test_torchrun_two_cpu_processes_write_one_checkpoint(data, tmp_path):
     assert ckpt["step"] == 4
     rows = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert len(rows) == 4  # one log, written by rank 0
+
+
+def test_partial_episodes_are_skipped(tmp_path, capsys):
+    folder = write_episodes(tmp_path / "mobile", 3, 12, base=True, offset=0.0)
+    with h5py.File(folder / "episode_1.hdf5", "a") as f:  # as teleop.py marks an episode a fault cut short
+        f.attrs["partial"] = True
+        f.attrs["fault"] = "camera cam_high (/dev/CAM_HIGH): no new frame for 0.51 s"
+    ds = EpisodeSet([str(folder)])
+    assert [p.name for p in ds.paths] == ["episode_0.hdf5", "episode_2.hdf5"] and len(ds.qpos) == 2
+    assert "skipping 1 partial episodes" in capsys.readouterr().err
+    for name in ("episode_0.hdf5", "episode_2.hdf5"):
+        with h5py.File(folder / name, "a") as f:
+            f.attrs["partial"] = True
+    with pytest.raises(EpisodeError, match="every episode is partial"):
+        EpisodeSet([str(folder)])
