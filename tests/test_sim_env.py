@@ -152,7 +152,7 @@ def record_mobile_episode(tmp_path: Path, base: BaseModel, seed: int = 0) -> tup
     env = SimEnv("mobile_handover", image_size=(24, 32), base=base)
     path = []
 
-    def policy():
+    def policy(obs):
         path.append(env.tcp_pose("right")[:3, 3])
         return env.expert()
 
