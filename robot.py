@@ -1,15 +1,20 @@
-"""Real hardware for Mobile ALOHA, without ROS: the pieces that talk to the robot's devices.
+"""Real hardware for Mobile ALOHA, without ROS: the pieces that talk to the robot's devices, and the robot.
 
 The robot is four Dynamixel arms (two ViperX 300s followers, two WidowX 250s leaders), each on its own
-U2D2 USB-serial adapter, an AgileX Tracer base on CAN, and three USB cameras. This first part is the
-Dynamixel Protocol 2.0 bus: packet framing (CRC-16, byte stuffing), and `DynamixelBus`, which opens one
-serial port and does ping, read, write, sync read, sync write and reboot, raising `DynamixelError` with
-the servo ID, the port and the meaning of the error. The arms, the Tracer base, the cameras and
-`MobileAloha` build on it. Facts (addresses, codes, packet layout) are from spec/hardware.md sections 1, 2, 4.
+U2D2 USB-serial adapter, an AgileX Tracer base on CAN, and three USB cameras. Top to bottom:
+- the Dynamixel Protocol 2.0 bus: packet framing (CRC-16, byte stuffing) and `DynamixelBus` (ping, read,
+  write, sync read, sync write, reboot; errors name the servo, the port and the meaning);
+- `Arm`: joints in rad and the gripper normalized, clamped and rate-bounded commands, modes, ceremonies;
+- `TracerBase`: the base over python-can, with a watchdog; `WheelEncoders` for Mobile ALOHA's wheel odometry;
+- `Camera`: a reader thread per camera that never passes an old frame off as new;
+- `RobotConfig`: where each device is (a JSON file), and `MobileAloha`, the robot interface that SimEnv also
+  provides (reset/step/close, camera_names, dt);
+- `python robot.py scan` (what is plugged in) and `python robot.py config` (a configuration to edit).
+Facts (addresses, codes, packet layout, constants) are from spec/hardware.md.
 
-    with DynamixelBus("/dev/ttyDXL_puppet_left") as bus:
-        bus.sync_write(GOAL_POSITION, 4, {1: 2048, 2: 2048})
-        positions = bus.sync_read(PRESENT_POSITION, 4, [1, 2, 4, 6, 7, 8, 9])
+    with MobileAloha(load_config("robot.json")) as aloha:
+        obs = aloha.reset()                      # the opening ceremony: squeeze both leader grippers to begin
+        obs = aloha.step(np.concatenate([aloha.leader_action(), obs["base_vel"]]))
 """
 
 import argparse
@@ -414,6 +419,7 @@ MA_PER_UNIT = 2.69  # Present_Current unit (applied to XL430 load as well, as xs
 JOINT_IDS = (1, 2, 4, 6, 7, 8, 9)  # master servos, one per joint; shadows follow their Secondary_ID
 SHADOW_IDS = (3, 5)  # shoulder and elbow shadows: they get mode writes, never goals or torque
 START_ARM_POSE = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0)
+SERVO_VELOCITY_LIMIT = 131  # x 0.229 rpm: about pi rad/s
 
 MASTER_GRIPPER_JOINT_OPEN, MASTER_GRIPPER_JOINT_CLOSE = -0.8, -1.65  # leader gripper servo angle (rad)
 PUPPET_GRIPPER_JOINT_OPEN, PUPPET_GRIPPER_JOINT_CLOSE = 1.4910, -0.6213  # follower gripper servo angle (rad)
@@ -535,14 +541,20 @@ class Arm:
         self.last_command = None  # the arm may have been moved by hand meanwhile
 
     def set_modes(self) -> None:
-        """Drive and operating modes on every servo, shadows included: position for the joints, the spec's mode
-        (current-based position with a current limit on the follower) for the gripper. These are EEPROM
-        registers, so torque goes off first and stays off; call `torque(True)` after."""
+        """The start-up settings the Interbotix driver writes, on every servo, shadows included: no return delay,
+        a pi rad/s velocity limit, each shadow listening to its master's ID (Secondary_ID), drive modes, and
+        operating modes: position for the joints, the spec's mode (current-based position with a current limit
+        on the follower) for the gripper. These are EEPROM registers, so torque goes off first and stays off;
+        call `hold()` or `torque(True)` after."""
+        masters = dict(zip(self.shadow_ids, self.joint_ids[1:3], strict=False))  # shoulder, elbow shadows
         with self._named():
             for i in (*self.joint_ids, *self.shadow_ids):
                 self.bus.write(i, TORQUE_ENABLE, 0, 1)
             for i in (*self.joint_ids, *self.shadow_ids):
                 gripper = i == self.joint_ids[-1]
+                self.bus.write(i, RETURN_DELAY_TIME, 0, 1)
+                self.bus.write(i, VELOCITY_LIMIT, SERVO_VELOCITY_LIMIT, 4)
+                self.bus.write(i, SECONDARY_ID, masters.get(i, 255), 1)
                 self.bus.write(i, DRIVE_MODE, int(i in self.spec.reversed_ids), 1)
                 self.bus.write(i, OPERATING_MODE, self.spec.gripper_mode if gripper else POSITION_MODE, 1)
                 if gripper and self.spec.gripper_current_limit is not None:

@@ -46,6 +46,8 @@ class EmulatedServoChain:
             t[robot.BAUD_RATE] = 3
             t[robot.OPERATING_MODE] = robot.POSITION_MODE
             t[robot.STATUS_RETURN_LEVEL] = 2
+            t[robot.SECONDARY_ID] = 255
+            t[robot.RETURN_DELAY_TIME] = 250
             t[robot.PRESENT_POSITION : robot.PRESENT_POSITION + 4] = (2048).to_bytes(4, "little")
             self.tables[i] = t
         self.packets: list[tuple[int, int, bytes]] = []
@@ -168,8 +170,7 @@ class EmulatedServoChain:
         if inst == robot.SYNC_WRITE and dxl_id == robot.BROADCAST_ID:
             address, size = int.from_bytes(params[0:2], "little"), int.from_bytes(params[2:4], "little")
             for k in range(4, len(params), 1 + size):
-                i = params[k]
-                if i in self.tables:
+                for i in self._listeners(params[k]):
                     self._write(i, address, params[k + 1 : k + 1 + size])
             return []
         if dxl_id == robot.BROADCAST_ID:
@@ -178,9 +179,17 @@ class EmulatedServoChain:
                     self._write(i, int.from_bytes(params[0:2], "little"), params[2:])
                 return []
             return [self._reply(i, inst, params) for i in self.tables]
+        if inst == robot.WRITE:  # shadows carry out writes to their Secondary_ID silently
+            for i in self._listeners(dxl_id, shadows_only=True):
+                self._write(i, int.from_bytes(params[0:2], "little"), params[2:])
         if dxl_id in self.tables:
             return [self._reply(dxl_id, inst, params)]
         return []
+
+    def _listeners(self, dxl_id: int, shadows_only: bool = False) -> list[int]:
+        """The servo with this ID, and the shadows whose Secondary_ID it is (they act, but never reply)."""
+        shadows = [i for i, t in self.tables.items() if t[robot.SECONDARY_ID] == dxl_id and i != dxl_id]
+        return shadows if shadows_only else ([dxl_id] if dxl_id in self.tables else []) + shadows
 
     def _reply(self, dxl_id: int, inst: int, params: bytes) -> bytes:
         """One servo's status packet for an instruction addressed to it (empty when it is silent)."""
@@ -244,7 +253,7 @@ class EmulatedTracer:
         self.pushed = (0.0, 0.0)  # what the operator's hands do to the base when it is not driven
         self.battery = 25.0
         self.fault_clears = 0
-        self._estop, self._error = False, 0
+        self._estop, self._error, self._silent = False, 0, False
         self._command_time = 0.0
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -258,6 +267,11 @@ class EmulatedTracer:
     def set_error(self, code: int) -> None:
         with self._lock:
             self._error = code
+
+    def silence(self, silent: bool = True) -> None:
+        """Stop (or resume) publishing feedback, as a base whose CAN cable came loose."""
+        with self._lock:
+            self._silent = silent
 
     def push(self, v: float, w: float) -> None:
         """Backdrive the base: it moves at (v, w) while no fresh command drives it."""
@@ -311,7 +325,8 @@ class EmulatedTracer:
                 now = time.monotonic()
                 if now - last >= self.PERIOD:
                     self._step(now - last)
-                    self._publish(count)
+                    if not self._silent:
+                        self._publish(count)
                     last, count = now, count + 1
 
     def close(self) -> None:

@@ -139,8 +139,17 @@ def test_leader_modes_and_torque(chain):
         assert all(chain.get(i, robot.OPERATING_MODE, 1) == robot.POSITION_MODE for i in ALL_IDS)
         assert [chain.get(i, robot.DRIVE_MODE, 1) for i in ALL_IDS] == [int(i in (3, 5, 7)) for i in ALL_IDS]
         assert not writes(chain, robot.CURRENT_LIMIT)
+        assert [chain.get(i, robot.SECONDARY_ID, 1) for i in ALL_IDS] == [255] * 7 + [2, 4]
+        assert all(chain.get(i, robot.RETURN_DELAY_TIME, 1) == 0 for i in ALL_IDS)
+        assert all(chain.get(i, robot.VELOCITY_LIMIT, 4) == 131 for i in ALL_IDS)
+        on_before = [p for p in chain.packets if p[1] == robot.WRITE and p[2][:2] == bytes([robot.TORQUE_ENABLE, 0])
+                     and p[2][2] == 1]
         arm.torque(True)
-    assert [chain.get(i, robot.TORQUE_ENABLE, 1) for i in ALL_IDS] == [1] * 7 + [0, 0]  # shadows by Secondary_ID
+    # torque-on goes to the masters only; the shadows follow through their Secondary_ID
+    on = [p for p in chain.packets if p[1] == robot.WRITE and p[2][:2] == bytes([robot.TORQUE_ENABLE, 0])
+          and p[2][2] == 1][len(on_before):]
+    assert sorted(p[0] for p in on) == sorted(robot.JOINT_IDS)
+    assert [chain.get(i, robot.TORQUE_ENABLE, 1) for i in ALL_IDS] == [1] * 9
 
 
 def test_move_to_reaches_target_in_duration(chain):

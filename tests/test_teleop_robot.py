@@ -100,7 +100,9 @@ FAULTS = {
     "corrupted replies": (lambda rig: rig.arms["leader_left"].corrupt_next(7, times=5),
                           r"leader_left arm: servo 7 on /dev/\S+: corrupted reply after 3 attempts"),
     "E-stop": (lambda rig: rig.tracer.estop(), r"Tracer on rig-\d+: vehicle state E-stop"),
-    "CAN error": (lambda rig: rig.tracer.set_error(0x0100), r"Tracer on rig-\d+: error 0x0100 \(motor driver\)"),
+    "Tracer error code": (lambda rig: rig.tracer.set_error(0x0100),
+                          r"Tracer on rig-\d+: error 0x0100 \(motor driver\)"),
+    "CAN silence": (lambda rig: rig.tracer.silence(), r"Tracer on rig-\d+: no feedback for 0\.5\d s"),
 }
 
 
