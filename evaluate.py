@@ -15,7 +15,13 @@ Results go to --out (default: <checkpoint folder>/eval_<task>): results.json (se
 the stage table, latency), results.md (the table) and mp4s of the first --videos trials. --replay runs a
 recorded episode's actions open loop in its own scene with other base noise, as replaying a demonstration
 on the real robot: the baseline a closed-loop policy has to beat (default --out: runs/replay_<task>).
-The real-robot mode (--robot) needs robot.py and comes with it.
+On the real robot (--robot) there are no scene seeds and no simulator to judge: before each trial the
+operator resets the scene and presses Enter; after it, the robot holds and the operator types how many
+sub-tasks (--stages, in order) were done. Base commands go to the Tracer when the robot configuration has
+a CAN channel; a hardware fault stops the base, holds the arms and ends the evaluation with the trials so far.
+
+    python evaluate.py --ckpt runs/NAME/policy_best.ckpt --robot --task wipe_wine --stages grasp wipe place \
+        --trials 20 --base-delay 5 --config robot.json
 """
 
 import argparse
@@ -33,6 +39,7 @@ import numpy as np
 from tqdm import tqdm
 
 from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, write_mp4
+from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
 from sim_env import TASKS, SimEnv
 
 
@@ -40,7 +47,9 @@ from sim_env import TASKS, SimEnv
 class Config:
     ckpt: str | None = None                 # checkpoint to evaluate (cotrain.py's policy_best.ckpt or policy_last.ckpt)
     sim: bool = False                       # evaluate in the PyBullet sim
-    robot: bool = False                     # evaluate on the real robot (needs robot.py)
+    robot: bool = False                     # evaluate on the real robot
+    config: str | None = None               # robot: configuration file (robot.py); None: robot.json if present
+    stages: list[str] | None = None         # robot: sub-task names the operator judges; None: the whole task
     task: str = "transfer_cube"             # task to evaluate on (a key of sim_env.TASKS)
     trials: int = 50                        # rollouts (the paper: 20 per task)
     query_every: int | None = None          # q: steps between policy queries; None means k - d (whole chunk open loop)
@@ -216,6 +225,90 @@ def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int
         yield obs
 
 
+def robot_trial(aloha: MobileAloha, policy: Policy, executor: ChunkExecutor, max_steps: int, timing: Timing,
+                judge) -> Iterator[dict]:
+    """One closed-loop trial on the robot at 50 Hz: yields the first observation and the one after each step.
+    At the end the robot holds, and judge() gives the sub-tasks done, written into the last observation (which
+    run_trial reads) as its stage and success."""
+    obs = aloha.reset()
+    executor.reset()
+    yield obs
+    pacer = Pacer(aloha.dt)
+    for t in range(max_steps):
+        start = time.perf_counter()
+        if executor.needs_query(t):
+            executor.add(t, policy.act(obs["images"], obs["qpos"]))
+            timing.queries.append(time.perf_counter() - start)
+        obs = aloha.step(executor.action(t))
+        timing.steps.append(time.perf_counter() - start)
+        yield obs
+        pacer.wait()
+    aloha.hold()
+    stage, n = judge()
+    obs.update(stage=stage, success=stage == n)
+
+
+def ask_stage(trial: int, stage_names: Sequence[str]) -> int:
+    """The operator's verdict: how many sub-tasks, in order, the trial finished."""
+    n = len(stage_names)
+    names = ", ".join(f"{i + 1} = {name}" for i, name in enumerate(stage_names))
+    while True:
+        answer = input(f"trial {trial}: how many sub-tasks were done, in order? (0 = none, {names}) ").strip()
+        if answer.isdigit() and int(answer) <= n:
+            return int(answer)
+        print(f"  expected a number from 0 to {n}", file=sys.stderr)
+
+
+def wait_ready(trial: int) -> None:
+    input(f"trial {trial}: reset the scene, then press Enter to start ")
+
+
+def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_ready) -> dict:
+    """Roll the policy out cfg.trials times on the real robot, judged by the operator; returns the results.
+    A hardware fault holds the robot and raises after writing the results of the finished trials."""
+    stage_names = list(cfg.stages or [cfg.task])
+    robot_cfg = load_config(cfg.config)
+    missing = [c for c in policy.camera_names if c not in robot_cfg.cameras]
+    if missing:
+        raise ConfigError(f"the policy needs camera(s) {missing}; the robot configuration has "
+                          f"{list(robot_cfg.cameras)}")
+    executor = make_executor(policy, cfg)
+    max_steps = cfg.max_steps or EPISODE_LEN
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    drive = robot_cfg.can_channel is not None
+    if not drive:
+        print("warning: no can_channel in the robot configuration: base actions are not sent", file=sys.stderr)
+    timing, records = Timing(), []
+    results = {
+        "mode": "robot", "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
+        "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
+                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size)},
+        "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
+                      "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
+                      "base_delay": executor.base_delay, "max_steps": max_steps, "base_driven": drive},
+    }
+    with MobileAloha(robot_cfg, leaders=False, drive_base=drive) as aloha:
+        try:
+            obs = aloha.observation()
+            for _ in range(cfg.warmup):
+                policy.act(obs["images"], obs["qpos"])
+            for i in range(cfg.trials):
+                ready(i)
+                observations = robot_trial(aloha, policy, executor, max_steps, timing,
+                                           lambda i=i: (judge(i, stage_names), len(stage_names)))
+                video = cfg.out_dir / f"trial_{i}.mp4" if i < cfg.videos else None
+                record = {"trial": i, **run_trial(observations, video)}
+                if video is not None:
+                    record["video"] = video.name
+                records.append(record)
+        except BaseException:
+            aloha.hold()
+            if records:
+                _finish(results, records, stage_names, timing, cfg.out_dir)
+            raise
+    return _finish(results, records, stage_names, timing, cfg.out_dir)
+
+
 def replay_trial(env: SimEnv, actions: np.ndarray, seed: int, noise_seed: int | None,
                  timing: Timing) -> Iterator[dict]:
     """Recorded actions open loop in the recorded scene; the base errs as noise_seed says (None: as recorded)."""
@@ -383,6 +476,15 @@ def report(results: dict) -> str:
                    else f"query every {x['query_every']} steps")
                 + f", base delay {x['base_delay']}, at most {x['max_steps']} steps.")
         label = f"step {p['step']}"
+    elif results["mode"] == "robot":
+        p, x = results["policy"], results["execution"]
+        what = (f"Policy `{results['checkpoint']}` ({p['kind']}, step {p['step']}) on the real robot: "
+                f"{_count(n, 'trial')} judged by the operator; chunk size {x['chunk_size']}, "
+                + (f"temporal ensembling (m = {x['ensemble_m']})" if x["temporal_ensemble"]
+                   else f"query every {x['query_every']} steps")
+                + f", base delay {x['base_delay']}, {x['max_steps']} steps"
+                + ("" if x["base_driven"] else ", base not driven") + ".")
+        label = f"step {p['step']}"
     else:
         r = results["recording"]
         what = (f"Open-loop replay of `{results['replay']}` (scene seed {r['seed']}, {r['steps']} steps, "
@@ -395,7 +497,8 @@ def report(results: dict) -> str:
         lines.append(f"Inference {lat['mean_ms']:.1f} ms per query (p50 {lat['p50_ms']:.1f}, p95 {lat['p95_ms']:.1f}, "
                      f"{lat['queries']} queries).")
     if results["step_ms"] is not None:
-        lines.append(f"{results['step_ms']:.1f} ms per control step (query when due, physics, cameras).")
+        what_step = "robot I/O" if results["mode"] == "robot" else "physics, cameras"
+        lines.append(f"{results['step_ms']:.1f} ms per control step (query when due, {what_step}).")
     return "\n".join(lines)
 
 
@@ -418,7 +521,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                                             "sub-task success as in the Mobile ALOHA paper's Table 1.")
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--sim", action="store_true", help="evaluate in the PyBullet sim")
-    where.add_argument("--robot", action="store_true", help="evaluate on the real robot (needs robot.py)")
+    where.add_argument("--robot", action="store_true", help="evaluate on the real robot, judged by the operator")
     what = p.add_mutually_exclusive_group()
     what.add_argument("--ckpt", metavar="FILE", help="checkpoint to evaluate, e.g. runs/NAME/policy_best.ckpt")
     what.add_argument("--replay", metavar="FILE", help="replay this episode's actions open loop instead")
@@ -444,12 +547,19 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     p.add_argument("--device", default=d.device, help="where the policy runs (default: %(default)s)")
     p.add_argument("--warmup", type=int, default=d.warmup, help="untimed policy queries first "
                                                                 "(default: %(default)s)")
+    p.add_argument("--config", default=d.config, metavar="FILE",
+                   help="robot: configuration file (default: robot.json if present)")
+    p.add_argument("--stages", nargs="+", default=d.stages, metavar="NAME",
+                   help="robot: the sub-tasks, in order, that the operator judges (default: the task as one)")
     p.add_argument("--replay-noise-seed", type=_noise_seed, default=d.replay_noise_seed, metavar="N",
                    help="base noise seed of replay i: N + i, or 'recorded' for the recording's own "
                         "(default: fresh seeds, so the base errs differently)")
     args = p.parse_args(argv)
     if not args.robot and not args.ckpt and not args.replay:
         p.error("give --ckpt FILE to evaluate a policy, or --replay FILE to replay an episode")
+    if args.robot and not args.ckpt:
+        p.error("--robot evaluates a policy: give --ckpt FILE (to replay an episode on the robot: "
+                "python teleop.py --replay FILE)")
     for name, low in (("trials", 1), ("max_steps", 1), ("videos", 0), ("warmup", 0), ("base_delay", 0)):
         value = getattr(args, name)
         if value is not None and value < low:
@@ -475,7 +585,7 @@ def _evaluate(cfg: Config) -> int:
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
-        results = evaluate_policy(policy, cfg)
+        results = evaluate_robot(policy, cfg) if cfg.robot else evaluate_policy(policy, cfg)
     print(report(results))
     print(f"\nwrote results.json, results.md and {_count(min(cfg.videos, cfg.trials), 'video')} to {cfg.out_dir}")
     return 0
@@ -483,15 +593,18 @@ def _evaluate(cfg: Config) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = parse_args(argv)
-    if cfg.robot:
-        print("error: evaluating on the real robot needs robot.py, which lands in the next issue; use --sim for now",
-              file=sys.stderr)
-        return 2
-    if cfg.task not in TASKS:
+    if cfg.sim and cfg.task not in TASKS:
         print(f"error: unknown task {cfg.task!r}: expected one of {', '.join(TASKS)}", file=sys.stderr)
         return 2
     try:
         return _evaluate(cfg)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except HardwareError as e:
+        print(f"fault: {e}\nbase sent a zero command, arms holding; results of the finished trials are in "
+              f"{cfg.out_dir}", file=sys.stderr)
+        return 1
     except (EpisodeError, OSError) as e:  # a bad replay file, an output folder that cannot be written
         print(f"error: {e}", file=sys.stderr)
         return 1

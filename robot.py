@@ -1062,8 +1062,23 @@ DEFAULT_CONFIG = "robot.json"
 # ----------------------------------------------------------------------------------------------------------
 # --- MobileAloha: the whole robot behind the robot interface (reset/step/close, camera_names, dt)
 
+EPISODE_LEN = 1000  # steps (20 s) of a real-robot episode or trial unless told otherwise
+
 LEADER_GRIPPER_CLOSED = 0.3  # normalized leader gripper below which it counts as squeezed (MA: -1.4 rad)
 SIDES = ("left", "right")
+
+
+class Pacer:
+    """Start each control step dt after the previous one; a late step restarts the schedule instead of rushing
+    the next ones to catch up."""
+
+    def __init__(self, dt: float = DT):
+        self.dt, self.deadline = dt, time.perf_counter()
+
+    def wait(self) -> None:
+        now = time.perf_counter()
+        self.deadline = max(self.deadline + self.dt, now)
+        time.sleep(self.deadline - now)
 
 
 class MobileAloha:

@@ -40,10 +40,8 @@ import numpy as np
 from tqdm import tqdm
 
 from episodes import Episode, EpisodeError, EpisodeWriter
-from robot import ConfigError, HardwareError, MobileAloha, load_config
+from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
 from sim_env import SimEnv
-
-REAL_EPISODE_LEN = 1000  # steps (20 s) per real-robot episode unless --episode-len says otherwise
 
 
 @dataclass
@@ -90,18 +88,6 @@ class EpisodeStats:
     busy: float              # mean work per step, s (1 / busy is the rate ALOHA's recorder reports)
     success: bool | None     # the robot's own verdict at the end (sim); None where it cannot tell (real robot)
     stage: int | None        # sub-tasks done at the end (sim); None on the real robot
-
-
-class Pacer:
-    """Start each step dt after the previous one; a late step restarts the schedule instead of rushing the next."""
-
-    def __init__(self, dt: float):
-        self.dt, self.deadline = dt, time.perf_counter()
-
-    def wait(self) -> None:
-        now = time.perf_counter()
-        self.deadline = max(self.deadline + self.dt, now)
-        time.sleep(self.deadline - now)
 
 
 def record_episode(robot, policy: Callable[[dict], np.ndarray], writer: EpisodeWriter, steps: int, *,
@@ -300,7 +286,7 @@ def record_real(cfg: Config) -> int:
         attrs = {"task": cfg.task, "layout": "mobile" if measured else "static"}
         session = record_session(
             aloha, lambda obs: np.concatenate([aloha.leader_action(), obs["base_vel"]]), cfg,
-            cfg.episode_len or REAL_EPISODE_LEN, attrs, sim=False, realtime=True,
+            cfg.episode_len or EPISODE_LEN, attrs, sim=False, realtime=True,
             after_episode=aloha.closing_ceremony)
         print(session.summary(cfg.task, cfg.out_dir, aloha.dt))
         print("cameras: " + ", ".join(f"{name} {cam.frames} frames, {cam.stale} stale reads, {cam.dropped} dropped"
@@ -438,7 +424,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     p.add_argument("--max-tries", type=int, default=d.max_tries, metavar="M",
                    help="attempts before giving up (default: 2 * episodes + 5)")
     p.add_argument("--episode-len", type=int, default=d.episode_len, metavar="T",
-                   help=f"steps per episode (default: the sim task's own; {REAL_EPISODE_LEN} on the robot)")
+                   help=f"steps per episode (default: the sim task's own; {EPISODE_LEN} on the robot)")
     p.add_argument("--min-hz", type=float, default=d.min_hz, metavar="HZ",
                    help="offer to re-record an episode whose loop ran slower (default: %(default)s; 0: never)")
     p.add_argument("--on-fault", choices=("save", "discard"), default=d.on_fault,

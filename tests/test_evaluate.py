@@ -12,10 +12,12 @@ import numpy as np
 import pytest
 
 import evaluate
+import robot
 import teleop
 from episodes import Episode
 from evaluate import ChunkExecutor, Config, evaluate_policy, markdown_table, replay_noise_seeds, success_table
 from sim_env import SimEnv
+from tests.emulators import EmulatedRig
 
 REPO = Path(__file__).resolve().parents[1]
 H, W = 24, 32
@@ -350,8 +352,76 @@ def test_replay_errors_name_the_file(recording, tmp_path):
 
 def test_cli_usage_errors():
     result = run_cli("--robot", "--task", "transfer_cube")
-    assert result.returncode == 2 and "robot.py" in result.stderr
+    assert result.returncode == 2 and "teleop.py --replay" in result.stderr  # a policy is needed
     assert run_cli("--sim", "--task", "transfer_cube").returncode == 2  # neither --ckpt nor --replay
     assert run_cli("--sim", "--ckpt", "a", "--replay", "b").returncode == 2  # both
     assert run_cli("--sim", "--ckpt", "a", "--query-every", "2", "--temporal-ensemble").returncode == 2
     assert run_cli("--sim", "--replay", "b", "--replay-noise-seed", "some").returncode == 2
+
+
+# -----------------------------------------------------------------------------
+# the real robot, emulated
+
+
+class RobotPolicy:
+    """Chunks that sway the arms around the start pose and drive the base at (0.1, 0.2)."""
+
+    kind, task, camera_names, image_size, chunk_size, step = "fake", "wipe", ("cam_high", "cam_left_wrist"), \
+        (24, 32), 4, 3
+    data_seeds: set = set()
+
+    def __init__(self):
+        self.calls = 0
+
+    def act(self, images, qpos):
+        assert set(self.camera_names) <= set(images) and qpos.shape == (14,)  # the robot has a third camera
+        self.calls += 1
+        arms = np.array([*robot.START_ARM_POSE, 0.5] * 2) + 0.1 * np.sin(0.3 * self.calls)
+        return np.tile(np.concatenate([arms, [0.1, 0.2]]), (self.chunk_size, 1))
+
+
+def test_robot_trials_drive_the_arms_and_base_and_the_operator_judges(tmp_path, monkeypatch, capsys):
+    answers = iter(["", "7", "2", "", "0"])  # Enter; a bad count, asked again; 2 sub-tasks; Enter; none
+    monkeypatch.setattr("builtins.input", lambda prompt="": next(answers))
+    policy = RobotPolicy()
+    fake_cotrain(monkeypatch, policy)
+    ckpt = tmp_path / "policy_best.ckpt"
+    ckpt.write_bytes(b"weights")
+    (tmp_path / "rig").mkdir()
+    with EmulatedRig(tmp_path / "rig") as rig:
+        config = rig.write_config(tmp_path / "robot.json")
+        args = ["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--stages", "grasp", "wipe", "place",
+                "--trials", "2", "--max-steps", "30", "--videos", "1", "--query-every", "2", "--config", str(config)]
+        assert evaluate.main(args) == 0
+        commands = list(rig.tracer.commands)
+        goal = robot.ticks_to_rad(robot.to_signed(rig.arms["follower_left"].get(1, robot.GOAL_POSITION, 4), 4))
+    out, err = capsys.readouterr()
+    assert "expected a number from 0 to 3" in err
+    results = json.loads((tmp_path / "eval_wipe" / "results.json").read_text())
+    assert [(r["stage"], r["success"], r["length"]) for r in results["trials"]] == [(2, False, 30), (0, False, 30)]
+    assert [(r["successes"], r["attempts"]) for r in results["stages"]] == [(1, 2), (1, 1), (0, 1)]
+    assert results["latency"]["queries"] == 30 == policy.calls - 3  # a query every 2 steps, plus 3 warm-ups
+    assert results["execution"]["base_driven"] and "judged by the operator" in out
+    assert commands.count((0.1, 0.2)) >= 55 and commands[-1] == (0.0, 0.0)  # 60 steps driven, then stopped
+    assert goal == pytest.approx(0.1 * np.sin(0.3 * policy.calls), abs=2e-3)  # the last chunk's waist target
+    assert (tmp_path / "eval_wipe" / "trial_0.mp4").exists() and not (tmp_path / "eval_wipe" / "trial_1.mp4").exists()
+
+
+def test_a_fault_on_the_robot_keeps_the_finished_trials(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("builtins.input", lambda prompt="": "1")
+    fake_cotrain(monkeypatch, RobotPolicy())
+    ckpt = tmp_path / "policy_best.ckpt"
+    ckpt.write_bytes(b"weights")
+    (tmp_path / "rig").mkdir()
+    with EmulatedRig(tmp_path / "rig") as rig:
+        config = rig.write_config(tmp_path / "robot.json")
+        chain = rig.arms["follower_right"]
+        monkeypatch.setattr("builtins.input", lambda prompt="": chain.silence(6) or "1" if "how many" in prompt
+                            else "")  # the servo drops out after the first trial is judged
+        rc = evaluate.main(["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--trials", "3", "--max-steps", "10",
+                            "--videos", "0", "--config", str(config)])
+        assert rc == 1 and rig.tracer.commands[-1] == (0.0, 0.0)
+    err = capsys.readouterr().err
+    assert "follower_right arm: servo 6" in err and "arms holding" in err
+    results = json.loads((tmp_path / "eval_wipe" / "results.json").read_text())
+    assert [r["stage"] for r in results["trials"]] == [1] and results["whole_task"]["rate"] == 1.0
