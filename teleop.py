@@ -164,6 +164,15 @@ class Session:
         return "\n".join(lines)
 
 
+def timing_line(stats: EpisodeStats, dt: float) -> str:
+    """One episode's loop timing, for the operator."""
+    verdict = "" if stats.success is None else f", {'success' if stats.success else 'failed'} at stage {stats.stage}"
+    period = 1e3 * stats.seconds / stats.steps
+    return (f"episode: {stats.steps} steps at {stats.hz:.2f} Hz (mean period {period:.2f} ms, "
+            f"p99 {1e3 * stats.p99_period:.2f} ms, jitter {1e3 * stats.jitter:.2f} ms, work {1e3 * stats.busy:.2f} ms "
+            f"per step, {stats.overruns} over {1e3 * dt:.0f} ms){verdict}")
+
+
 def ask_rerecord(stats: EpisodeStats, min_hz: float) -> bool:
     """The operator's call on a slow episode; without a terminal to ask on, re-record (as ALOHA does)."""
     question = f"the loop ran at {stats.hz:.1f} Hz, below {min_hz:g} Hz: re-record this episode? [Y/n] "
@@ -203,6 +212,8 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
                 session.attempts.append(stats)
                 writer.attrs.update({k: v for k, v in (("success", stats.success), ("stage", stats.stage))
                                      if v is not None})
+                if realtime:  # an operator is watching: how steady was this one
+                    tqdm.write(timing_line(stats, robot.dt), file=sys.stderr)
                 if realtime and stats.hz < cfg.min_hz and rerecord(stats, cfg.min_hz):
                     session.rerecorded += stats.success is not False
                 elif stats.success is not False or cfg.keep_failed:

@@ -20,8 +20,11 @@ def test_camera_gives_the_newest_frame_and_counts_stale_and_dropped_frames(tmp_p
     try:
         first = cam.read()
         assert first.shape == (48, 64, 3) and first.dtype == np.uint8
-        again = cam.read()  # no new frame can have come in between
-        assert cam.stale >= 1 and again is first
+        for _ in range(10):  # back-to-back reads: the second gets no new frame (unless one lands in between)
+            before, again = cam.read(), cam.read()
+            if again is before:
+                break
+        assert cam.stale >= 1 and again is before
         time.sleep(0.2)  # about 12 frames arrive; all but the newest are never read
         later = cam.read()
         assert int(later[0, 0, 0]) > int(first[0, 0, 0]) and cam.dropped >= 5

@@ -53,6 +53,7 @@ def test_teleop_records_leaders_and_the_backdriven_base(tmp_path, source, capsys
         assert teleop_cli(rig, tmp_path, "--episodes", 2, "--episode-len", 60) == 0
         out = capsys.readouterr()
         assert "2/2 attempts succeeded" in out.out and "cam_high" in out.out
+        assert out.err.count("episode: 60 steps at ") == 2 and "over 20 ms)" in out.err  # timing per episode
         assert set(rig.tracer.commands) <= {(0.0, 0.0)}  # the base was only listened to (and stopped on close)
         paths = episode_files(tmp_path)
         assert [p.name for p in paths] == ["episode_0.hdf5", "episode_1.hdf5"]
