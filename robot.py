@@ -542,10 +542,10 @@ class Arm:
 
     def set_modes(self) -> None:
         """The start-up settings the Interbotix driver writes, on every servo, shadows included: no return delay,
-        a pi rad/s velocity limit, each shadow listening to its master's ID (Secondary_ID), drive modes, and
-        operating modes: position for the joints, the spec's mode (current-based position with a current limit
-        on the follower) for the gripper. These are EEPROM registers, so torque goes off first and stays off;
-        call `hold()` or `torque(True)` after."""
+        a pi rad/s velocity limit, each shadow listening to its master's ID (Secondary_ID), drive modes,
+        operating modes (position for the joints, the spec's mode, current-based position with a current limit
+        on the follower, for the gripper), and each shadow's homing offset calibrated against its master. These
+        are EEPROM registers, so torque goes off first and stays off; call `hold()` or `torque(True)` after."""
         masters = dict(zip(self.shadow_ids, self.joint_ids[1:3], strict=False))  # shoulder, elbow shadows
         with self._named():
             for i in (*self.joint_ids, *self.shadow_ids):
@@ -559,7 +559,18 @@ class Arm:
                 self.bus.write(i, OPERATING_MODE, self.spec.gripper_mode if gripper else POSITION_MODE, 1)
                 if gripper and self.spec.gripper_current_limit is not None:
                     self.bus.write(i, CURRENT_LIMIT, self.spec.gripper_current_limit, 2)
+            for shadow, master in masters.items():
+                self._calibrate_shadow(shadow, master)
         self.last_command = None
+
+    def _calibrate_shadow(self, shadow: int, master: int) -> None:
+        """Give a shadow the Homing_Offset that makes it report its master's position, so the two motors of a
+        joint never fight (the Interbotix driver's shadow calibration)."""
+        self.bus.write(shadow, HOMING_OFFSET, 0, 4)
+        m = to_signed(self.bus.read(master, PRESENT_POSITION, 4), 4)
+        s = to_signed(self.bus.read(shadow, PRESENT_POSITION, 4), 4)
+        offset = s - m if shadow in self.spec.reversed_ids else m - s  # a reversed shadow counts the other way
+        self.bus.write(shadow, HOMING_OFFSET, offset & 0xFFFFFFFF, 4)
 
     def hold(self) -> None:
         """Stiffen the arm where it is: goals set to the present positions, then torque on (a leader arm with its

@@ -186,3 +186,15 @@ def test_silent_servo_mid_read_names_id_and_port(chain):
             arm.read()
     assert e.value.servo_id == 4 and e.value.port == chain.port
     assert "servo 4" in str(e.value) and chain.port in str(e.value)
+
+
+@pytest.mark.parametrize("spec", [robot.VX300S, robot.WX250S])
+def test_shadows_are_calibrated_against_their_masters(chain, spec):
+    for i, ticks in ((2, 2100), (3, 2000), (4, 1500), (5, 2600)):  # masters 2 and 4, shadows 3 and 5
+        chain.set(i, robot.PRESENT_POSITION, ticks, 4)
+    bus, arm = make_arm(chain, spec)
+    with bus:
+        arm.set_modes()
+    offsets = [robot.to_signed(chain.get(i, robot.HOMING_OFFSET, 4), 4) for i in (3, 5)]
+    # an unreversed shadow (ViperX) is offset by master - shadow; a reversed one (WidowX) by shadow - master
+    assert offsets == ([100, -1100] if spec is robot.VX300S else [-100, 1100])
