@@ -265,10 +265,14 @@ def record_sim(cfg: Config) -> int:
         if cfg.leaders:
             with MobileAloha(load_config(cfg.config), followers=False, cameras=False, base=False) as leaders, \
                     BaseKeys(sys.stdin.fileno() if sys.stdin.isatty() else None) as keys:
-                session = record_session(
-                    env, lambda obs: np.concatenate([leaders.leader_action(), keys.velocity()]), cfg, steps,
-                    {**attrs, "operator": "leaders"}, sim=True, realtime=True,
-                    before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony)
+                try:
+                    session = record_session(
+                        env, lambda obs: np.concatenate([leaders.leader_action(), keys.velocity()]), cfg, steps,
+                        {**attrs, "operator": "leaders"}, sim=True, realtime=True,
+                        before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony)
+                except BaseException:
+                    leaders.hold()  # limp leader arms would fall
+                    raise
         else:
             session = record_session(env, lambda obs: env.expert(), cfg, steps, attrs, sim=True, realtime=False)
         print(session.summary(cfg.task, cfg.out_dir, env.dt))

@@ -198,3 +198,15 @@ def test_real_leaders_drive_the_sim_and_the_keyboard_drives_the_base(rig, tmp_pa
     assert action[:, 0].std() > 0.05
     assert np.corrcoef(qpos[5:, 0], action[4:-1, 0])[0, 1] > 0.9  # the sim arm follows the leader
     os.close(read)
+
+
+def test_a_leader_fault_in_sim_stiffens_the_leaders(rig, tmp_path, monkeypatch, capsys):
+    keys = teleop.BaseKeys
+    monkeypatch.setattr(teleop, "BaseKeys", lambda fd: keys(None))  # no keyboard: the base stays still
+    rig.operate(leaders, base, faults=[(0.3, lambda: rig.arms["leader_left"].silence(4))])
+    config = rig.write_config(tmp_path / "robot.json")
+    assert teleop.main(["--sim", "--leaders", "--task", "transfer_cube", "--episodes", "1", "--episode-len", "100",
+                        "--image-size", "24", "32", "--out", str(tmp_path / "out"), "--config", str(config)]) == 1
+    assert "leader_left arm: servo 4" in capsys.readouterr().err
+    right = rig.arms["leader_right"]
+    assert all(right.get(i, robot.TORQUE_ENABLE, 1) == 1 for i in robot.JOINT_IDS)  # held, not fallen
