@@ -950,6 +950,9 @@ class Camera:
 # --- Configuration: where each device of one robot is
 
 
+DEFAULT_CONFIG = "robot.json"  # in the working folder
+
+
 class ConfigError(ValueError):
     """A robot configuration file that cannot be used; the message names the file and the field."""
 
@@ -1065,9 +1068,6 @@ def load_config(path: str | os.PathLike | None) -> RobotConfig:
     if path is None:
         return RobotConfig.load(DEFAULT_CONFIG) if Path(DEFAULT_CONFIG).exists() else RobotConfig()
     return RobotConfig.load(path)
-
-
-DEFAULT_CONFIG = "robot.json"
 
 
 # ----------------------------------------------------------------------------------------------------------
