@@ -207,6 +207,17 @@ class Timing:
         return {"latency": latency, "step_ms": 1e3 * float(np.mean(self.steps)) if self.steps else None}
 
 
+def chunked_step(robot, policy: Policy, executor: ChunkExecutor, t: int, obs: dict, timing: Timing) -> dict:
+    """Step t of a rollout: query the policy on obs when a new chunk is due, then execute the step's action."""
+    start = time.perf_counter()
+    if executor.needs_query(t):
+        executor.add(t, policy.act(obs["images"], obs["qpos"]))
+        timing.queries.append(time.perf_counter() - start)
+    obs = robot.step(executor.action(t))
+    timing.steps.append(time.perf_counter() - start)
+    return obs
+
+
 def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int, max_steps: int,
                  timing: Timing) -> Iterator[dict]:
     """One closed-loop trial: yields the first observation and the one after each step, until success."""
@@ -216,12 +227,7 @@ def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int
     for t in range(max_steps):
         if obs["success"]:
             return
-        start = time.perf_counter()
-        if executor.needs_query(t):
-            executor.add(t, policy.act(obs["images"], obs["qpos"]))
-            timing.queries.append(time.perf_counter() - start)
-        obs = env.step(executor.action(t))
-        timing.steps.append(time.perf_counter() - start)
+        obs = chunked_step(env, policy, executor, t, obs, timing)
         yield obs
 
 
@@ -235,12 +241,7 @@ def robot_trial(aloha: MobileAloha, policy: Policy, executor: ChunkExecutor, max
     yield obs
     pacer = Pacer(aloha.dt)
     for t in range(max_steps):
-        start = time.perf_counter()
-        if executor.needs_query(t):
-            executor.add(t, policy.act(obs["images"], obs["qpos"]))
-            timing.queries.append(time.perf_counter() - start)
-        obs = aloha.step(executor.action(t))
-        timing.steps.append(time.perf_counter() - start)
+        obs = chunked_step(aloha, policy, executor, t, obs, timing)
         yield obs
         pacer.wait()
     aloha.hold()
@@ -279,14 +280,8 @@ def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_read
     if not drive:
         print("warning: no can_channel in the robot configuration: base actions are not sent", file=sys.stderr)
     timing, records = Timing(), []
-    results = {
-        "mode": "robot", "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
-        "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
-                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size)},
-        "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
-                      "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
-                      "base_delay": executor.base_delay, "max_steps": max_steps, "base_driven": drive},
-    }
+    results = {"mode": "robot", **_policy_info(cfg, policy, executor, max_steps)}
+    results["execution"]["base_driven"] = drive
     with MobileAloha(robot_cfg, leaders=False, drive_base=drive) as aloha:
         try:
             obs = aloha.observation()
@@ -369,6 +364,18 @@ def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]]) -> list[
     return records
 
 
+def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, max_steps: int) -> dict:
+    """What was evaluated and how its chunks were executed, for the results."""
+    return {
+        "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
+        "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
+                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size)},
+        "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
+                      "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
+                      "base_delay": executor.base_delay, "max_steps": max_steps},
+    }
+
+
 def evaluate_policy(policy: Policy, cfg: Config) -> dict:
     """Roll the policy out for cfg.trials trials in sim; writes results and videos to cfg.out_dir, returns results."""
     executor = make_executor(policy, cfg)
@@ -387,15 +394,8 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
     finally:
         env.close()
     skipped = sorted(s for s in policy.data_seeds if seeds[0] <= s <= seeds[-1])
-    results = {
-        "mode": "policy", "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
-        "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
-                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size)},
-        "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
-                      "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
-                      "base_delay": executor.base_delay, "max_steps": max_steps},
-        "seeds": seeds, "skipped_training_seeds": skipped,
-    }
+    results = {"mode": "policy", **_policy_info(cfg, policy, executor, max_steps),
+               "seeds": seeds, "skipped_training_seeds": skipped}
     return _finish(results, records, stage_names, timing, cfg.out_dir)
 
 
