@@ -52,6 +52,7 @@ class EmulatedServoChain:
             self.tables[i] = t
         self.packets: list[tuple[int, int, bytes]] = []
         self.reboots: dict[int, int] = {i: 0 for i in self.tables}
+        self.corrupted = 0  # replies sent with a broken CRC
         self._fail: dict[int, int] = {}
         self._corrupt: dict[int, int] = {}
         self._silent: set[int] = set()
@@ -219,6 +220,7 @@ class EmulatedServoChain:
         packet = bytearray(robot.make_packet(dxl_id, robot.STATUS, bytes([error]) + data))
         if self._corrupt.get(dxl_id, 0) > 0:
             self._corrupt[dxl_id] -= 1
+            self.corrupted += 1
             packet[-1] ^= 0xFF
         return bytes(packet)
 

@@ -134,6 +134,7 @@ def test_one_corrupted_reply_is_retried_and_the_episode_completes(rig, tmp_path)
     [path] = episode_files(tmp_path)
     with Episode(path) as ep:
         assert len(ep) == 40 and "partial" not in ep.attrs
+    assert rig.arms["follower_left"].corrupted == 1  # the corrupt reply was really sent, and survived
 
 
 def test_a_camera_that_stops_ends_the_episode_and_discard_leaves_nothing(tmp_path, capsys):
