@@ -5,13 +5,16 @@ and we read its files:
 
     attrs                           sim (bool), compress (bool), plus extras (task, seed, success, ...)
     /observations/qpos|qvel|effort  (T, 14) float32
-    /observations/images/<cam>      (T, H, W, 3) uint8 raw, or (T, P) uint8 JPEG bytes zero-padded to P
+    /observations/images/<cam>      (T, H, W, 3) uint8 raw, or (T, P) uint8 JPEG (or PNG) bytes zero-padded to P
     /compress_len                   (n_cams, T) float32 true JPEG lengths (compressed files only)
     /action                         (T, 14) float32 arm targets, qpos layout
     /base_action                    (T, 2) float32 [linear m/s, angular rad/s]
 
 Row t pairs the observation taken before action t. Reference files may lack effort, base_action or
-the compress attr; those read as zeros and as raw images.
+the compress attr; those read as zeros and as raw images. Compressed frames are JPEG (quality 50, as ALOHA
+records) or, with image_codec "png", lossless PNG: the reference reader's cv2.imdecode takes either, and small
+flat-shaded sim renders lose their small objects to JPEG's chroma subsampling (a 2-pixel red cube at 60x80
+turns dark grey) while PNG stores them exactly, in fewer bytes.
 
     python episodes.py info DIR [DIR ...]           summary of each folder
     python episodes.py check DIR [DIR ...]          validate every file, exit 1 if any is bad
@@ -37,6 +40,7 @@ import numpy as np
 
 DT = 0.02  # control period (50 Hz), shared by the whole project
 CAMERA_NAMES = ("cam_high", "cam_left_wrist", "cam_right_wrist")
+IMAGE_CODECS = {"jpeg": ".jpg", "png": ".png"}  # how compressed frames are encoded (cv2.imdecode reads both)
 JOINT_NAMES = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 STATE_NAMES = tuple(f"{side}_{name}" for side in ("left", "right") for name in (*JOINT_NAMES, "gripper"))
 ACTION_NAMES = STATE_NAMES + ("base_linear", "base_angular")
@@ -67,17 +71,21 @@ class EpisodeWriter:
     """
 
     def __init__(self, out_dir: str | Path, camera_names: Sequence[str], *, compress: bool = True,
-                 jpeg_quality: int = 50, sim: bool = True, attrs: dict | None = None):
+                 jpeg_quality: int = 50, image_codec: str = "jpeg", sim: bool = True, attrs: dict | None = None):
         self.out_dir = Path(out_dir)
         self.camera_names = tuple(camera_names)
         if not self.camera_names or len(set(self.camera_names)) != len(self.camera_names):
             raise EpisodeError(f"{self.out_dir}: camera_names must be unique and not empty: {camera_names!r}")
         if not 0 <= jpeg_quality <= 100:
             raise EpisodeError(f"{self.out_dir}: jpeg_quality must be in 0..100, got {jpeg_quality}")
+        if image_codec not in IMAGE_CODECS:
+            raise EpisodeError(f"{self.out_dir}: image_codec must be one of {list(IMAGE_CODECS)}, got {image_codec!r}")
         self.compress, self.jpeg_quality, self.sim = bool(compress), int(jpeg_quality), bool(sim)
+        self.image_codec = image_codec
         self.attrs = dict(attrs or {})
-        if {"sim", "compress"} & self.attrs.keys():
-            raise EpisodeError(f"{self.out_dir}: attrs 'sim' and 'compress' are set by the writer itself")
+        if {"sim", "compress", "image_codec"} & self.attrs.keys():
+            raise EpisodeError(f"{self.out_dir}: attrs 'sim', 'compress' and 'image_codec' are set by the writer "
+                               "itself")
         self.path: Path | None = None  # the final episode file, once closed
         self._done = False
         self._shape: tuple[int, int, int] | None = None  # image shape, fixed by the first step
@@ -138,9 +146,10 @@ class EpisodeWriter:
         return arr.astype(np.float32)
 
     def _encode(self, cam: str, img: np.ndarray) -> np.ndarray:
-        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if self.image_codec == "jpeg" else []
+        ok, buf = cv2.imencode(IMAGE_CODECS[self.image_codec], img, params)
         if not ok:
-            raise EpisodeError(f"{self.out_dir}: JPEG encoding failed for obs['images']['{cam}']")
+            raise EpisodeError(f"{self.out_dir}: {self.image_codec} encoding failed for obs['images']['{cam}']")
         return buf.reshape(-1)
 
     def _frames(self, images) -> dict[str, np.ndarray]:
@@ -172,6 +181,8 @@ class EpisodeWriter:
     def _write_attrs(self) -> None:
         self._file.attrs["sim"] = self.sim
         self._file.attrs["compress"] = self.compress
+        if self.compress:
+            self._file.attrs["image_codec"] = self.image_codec
         for key, value in self.attrs.items():
             try:
                 self._file.attrs[key] = value
@@ -537,7 +548,7 @@ def _info(dirs: Sequence[str]) -> None:
                 lengths.append(len(ep))
                 cameras.add(", ".join(ep.camera_names))
                 shapes.add("x".join(map(str, ep.image_shape)))
-                kinds.add("JPEG-compressed" if ep.compressed else "raw")
+                kinds.add(f"{ep.attrs.get('image_codec', 'jpeg').upper()}-compressed" if ep.compressed else "raw")
                 sims.add(ep.sim)
                 partial += bool(ep.attrs.get("partial"))
                 lo, hi = np.minimum(lo, ep.action.min(0)), np.maximum(hi, ep.action.max(0))

@@ -83,6 +83,23 @@ def test_round_trip(tmp_path, compress):
     assert check_episode(path) == []
 
 
+def test_png_frames_are_lossless_where_jpeg_loses_a_small_object(tmp_path):
+    """A 3x3 red square on black, as a small cube looks at 60x80: JPEG at ALOHA's quality 50 subsamples colour
+    and turns it dark; PNG gives back every pixel, and the reference reader's cv2.imdecode reads it as well."""
+    img = np.zeros((H, W, 3), np.uint8)
+    img[10:13, 20:23] = (220, 20, 20)
+    steps = [({**obs, "images": {cam: img for cam in CAMERA_NAMES}}, action) for obs, action in make_steps(3)]
+    jpeg = write(tmp_path / "jpeg", steps)
+    png = write(tmp_path / "png", steps, image_codec="png")
+    with Episode(jpeg) as a, Episode(png) as b:
+        assert a.attrs["image_codec"] == "jpeg" and b.attrs["image_codec"] == "png" and b.compressed
+        np.testing.assert_array_equal(b.image("cam_high", 2), img)
+        assert a.image("cam_high", 2)[10:13, 20:23, 0].max() < 150  # the red is gone
+    with h5py.File(png) as f:  # the reference reader: cv2.imdecode on the padded bytes
+        np.testing.assert_array_equal(cv2.imdecode(f["observations/images/cam_high"][1], 1), img)
+    assert check_episode(png) == []
+
+
 @pytest.mark.parametrize("compress", [False, True])
 def test_file_layout(tmp_path, compress):
     cams = ("cam_right_wrist", "cam_high")  # not alphabetical: compress_len rows must follow this order
@@ -272,6 +289,8 @@ def test_writer_rejects_bad_settings(tmp_path):
         EpisodeWriter(tmp_path, CAMERA_NAMES, attrs={"sim": False})
     with pytest.raises(EpisodeError, match="'note'"):
         EpisodeWriter(tmp_path, CAMERA_NAMES, attrs={"note": None})
+    with pytest.raises(EpisodeError, match="image_codec must be one of"):
+        EpisodeWriter(tmp_path, CAMERA_NAMES, image_codec="webp")
     assert list(tmp_path.iterdir()) == []
 
 
