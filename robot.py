@@ -1074,6 +1074,7 @@ def load_config(path: str | os.PathLike | None) -> RobotConfig:
 # --- MobileAloha: the whole robot behind the robot interface (reset/step/close, camera_names, dt)
 
 EPISODE_LEN = 1000  # steps (20 s) of a real-robot episode or trial unless told otherwise
+BASE_DELAY = 13  # steps the Tracer's measured velocity lags its command by, as the reference evaluation assumes
 
 LEADER_GRIPPER_CLOSED = 0.3  # normalized leader gripper below which it counts as squeezed (MA: -1.4 rad)
 SIDES = ("left", "right")

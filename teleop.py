@@ -56,12 +56,16 @@ class Config:
     sleep: bool = False                       # park the arms in their rest pose and exit
     seed: int = 0                             # sim: attempt i uses scene seed seed + i
     image_size: tuple[int, int] = (120, 160)  # sim camera resolution (H, W); rendering dominates the cost
-    raw: bool = False                         # store raw frames instead of JPEG (quality 50, as ALOHA does)
+    raw: bool = False                         # store raw frames instead of compressed ones
+    image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
+                                              # sim, whose small renders JPEG blurs, jpeg on the robot
     keep_failed: bool = False                 # sim: also write episodes that failed (attr success=False)
     max_tries: int | None = None              # attempts before giving up; None means 2 * episodes + 5
     episode_len: int | None = None            # steps per episode; None: the sim task's own, 1000 on the robot
     min_hz: float = 30.0                      # loop rate below which an episode is offered for re-recording
     on_fault: str = "save"                    # after a hardware fault: "save" the episode so far, or "discard"
+    base_label: str = "measured"              # sim: base_action is the base's measured velocity, as on the robot,
+                                              # or the expert's velocity "command"
 
     @property
     def out_dir(self) -> Path:
@@ -91,12 +95,14 @@ class EpisodeStats:
 
 
 def record_episode(robot, policy: Callable[[dict], np.ndarray], writer: EpisodeWriter, steps: int, *,
-                   seed: int | None = None, realtime: bool = False) -> EpisodeStats:
+                   seed: int | None = None, realtime: bool = False,
+                   label: Callable[[dict, np.ndarray], np.ndarray] | None = None) -> EpisodeStats:
     """Reset the robot, then `steps` times: action = policy(obs), writer.add(obs, action), obs = robot.step(action).
 
     So row t pairs the observation taken before action t, and the observation after the last action is not
     stored. `robot` is anything with the robot interface (reset/step/dt); `policy` maps the current observation
-    to the 16-D action; steps must be at least 1. With `realtime` each step starts robot.dt after the previous
+    to the 16-D action; steps must be at least 1. With `label`, the row stores label(obs, action) instead of the
+    action sent (see measured_base). With `realtime` each step starts robot.dt after the previous
     one. The writer is left open: keeping or dropping the episode is the caller's decision.
     """
     dt = robot.dt
@@ -107,7 +113,7 @@ def record_episode(robot, policy: Callable[[dict], np.ndarray], writer: EpisodeW
         start = time.perf_counter()
         starts.append(start)
         action = policy(obs)
-        writer.add(obs, action)
+        writer.add(obs, action if label is None else label(obs, action))
         obs = robot.step(action)
         work.append(time.perf_counter() - start)
         if realtime:
@@ -185,7 +191,8 @@ def ask_rerecord(stats: EpisodeStats, min_hz: float) -> bool:
 def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, steps: int, attrs: dict, *,
                    sim: bool, realtime: bool, before_episode: Callable[[], None] | None = None,
                    after_episode: Callable[[], None] | None = None,
-                   rerecord: Callable[[EpisodeStats, float], bool] = ask_rerecord) -> Session:
+                   rerecord: Callable[[EpisodeStats, float], bool] = ask_rerecord,
+                   label: Callable[[dict, np.ndarray], np.ndarray] | None = None) -> Session:
     """Record episodes into cfg.out_dir until cfg.episodes have succeeded or cfg.tries attempts are used.
 
     An episode the robot reports as failed is dropped unless cfg.keep_failed; one whose success is unknown
@@ -201,12 +208,13 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
             if session.successes >= cfg.episodes:
                 break
             seed = cfg.seed + attempt
-            writer = EpisodeWriter(cfg.out_dir, robot.camera_names, compress=not cfg.raw, sim=sim,
+            codec = cfg.image_codec or ("png" if sim else "jpeg")
+            writer = EpisodeWriter(cfg.out_dir, robot.camera_names, compress=not cfg.raw, image_codec=codec, sim=sim,
                                    attrs={**attrs, "seed": seed} if sim else attrs)
             try:
                 if before_episode is not None:
                     before_episode()
-                stats = record_episode(robot, policy, writer, steps, seed=seed, realtime=realtime)
+                stats = record_episode(robot, policy, writer, steps, seed=seed, realtime=realtime, label=label)
                 if after_episode is not None:
                     after_episode()
                 session.attempts.append(stats)
@@ -249,6 +257,15 @@ def prepare_out(cfg: Config) -> bool:
         return False
 
 
+def measured_base(obs: dict, action: np.ndarray) -> np.ndarray:
+    """The recorded action: the arm targets sent, and the base velocity measured at the observation.
+
+    On the robot the operator pushes the base and its measured velocity is the label (Mobile ALOHA); the
+    sim's base follows commands late (BaseModel: delay and lag), so labelling its measured velocity the
+    same way makes sim data lag as robot data does, which the policy's base delay undoes at execution."""
+    return np.concatenate([np.asarray(action, dtype=np.float32)[:14], obs["base_vel"]])
+
+
 def record_sim(cfg: Config) -> int:
     """Record the scripted expert (or, with cfg.leaders, the real leaders) in sim; exit status 0 once
     cfg.episodes successful episodes are written."""
@@ -260,7 +277,8 @@ def record_sim(cfg: Config) -> int:
     try:
         if not prepare_out(cfg):
             return 1
-        attrs = {"task": cfg.task, "layout": env.layout}
+        attrs = {"task": cfg.task, "layout": env.layout, "base_label": cfg.base_label}
+        label = measured_base if cfg.base_label == "measured" else None
         steps = cfg.episode_len or env.episode_len
         if cfg.leaders:
             with MobileAloha(load_config(cfg.config), followers=False, cameras=False, base=False) as leaders, \
@@ -269,12 +287,14 @@ def record_sim(cfg: Config) -> int:
                     session = record_session(
                         env, lambda obs: np.concatenate([leaders.leader_action(), keys.velocity()]), cfg, steps,
                         {**attrs, "operator": "leaders"}, sim=True, realtime=True,
-                        before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony)
+                        before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony,
+                        label=label)
                 except BaseException:
                     leaders.hold()  # limp leader arms would fall
                     raise
         else:
-            session = record_session(env, lambda obs: env.expert(), cfg, steps, attrs, sim=True, realtime=False)
+            session = record_session(env, lambda obs: env.expert(), cfg, steps, attrs, sim=True, realtime=False,
+                                     label=label)
         print(session.summary(cfg.task, cfg.out_dir, env.dt))
         if session.successes < cfg.episodes:
             print(f"error: only {session.successes} of {cfg.episodes} episodes succeeded in "
@@ -434,7 +454,10 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                                                             "(default: %(default)s)")
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"),
                    help="sim camera resolution (default: %(default)s)")
-    p.add_argument("--raw", action="store_true", help="store raw frames instead of JPEG")
+    p.add_argument("--raw", action="store_true", help="store raw frames instead of compressed ones")
+    p.add_argument("--image-codec", choices=("jpeg", "png"), default=d.image_codec,
+                   help="how frames are compressed: jpeg (quality 50, as ALOHA) or png (lossless) (default: png in "
+                        "sim, where JPEG blurs small objects out of small renders; jpeg on the robot)")
     p.add_argument("--keep-failed", action="store_true", help="sim: also write episodes that failed")
     p.add_argument("--max-tries", type=int, default=d.max_tries, metavar="M",
                    help="attempts before giving up (default: 2 * episodes + 5)")
@@ -442,6 +465,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                    help=f"steps per episode (default: the sim task's own; {EPISODE_LEN} on the robot)")
     p.add_argument("--min-hz", type=float, default=d.min_hz, metavar="HZ",
                    help="offer to re-record an episode whose loop ran slower (default: %(default)s; 0: never)")
+    p.add_argument("--base-label", choices=("measured", "command"), default=d.base_label,
+                   help="sim: label base_action with the base's measured velocity, as on the robot, or with the "
+                        "velocity command (default: %(default)s)")
     p.add_argument("--on-fault", choices=("save", "discard"), default=d.on_fault,
                    help="after a hardware fault, save the episode so far marked partial, or drop it "
                         "(default: %(default)s)")

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import sim_env
 import teleop
 from episodes import DT, Episode, EpisodeWriter
 from sim_env import SimEnv
@@ -236,3 +237,27 @@ def test_cli_episode_replays_the_expert(recorded):
     with Episode(out / "episode_0.hdf5") as ep:
         np.testing.assert_array_equal(ep.qpos[0], obs["qpos"])
         np.testing.assert_array_equal(ep.action, np.array(expert, np.float32))
+
+
+def test_sim_base_label_is_the_measured_velocity_and_lags_by_the_base_delay(tmp_path):
+    """As on the robot, base_action is the base's measured velocity: the command BASE_DELAY steps earlier."""
+    assert teleop.main(["--sim", "--task", "open_drawer", "--episodes", "1", "--seed", "2", "--out", str(tmp_path),
+                        *TINY]) == 0
+    env = SimEnv("open_drawer", cameras=())
+    try:
+        obs, commands, measured = env.reset(2), [], []
+        for _ in range(env.episode_len):
+            commands.append(env.expert())
+            measured.append(obs["base_vel"])
+            obs = env.step(commands[-1])
+    finally:
+        env.close()
+    commands, measured = np.array(commands, np.float32), np.array(measured)
+    with Episode(tmp_path / "episode_0.hdf5") as ep:
+        assert ep.attrs["base_label"] == "measured"
+        np.testing.assert_array_equal(ep.action[:, :14], commands[:, :14])  # the arms: what was sent
+        np.testing.assert_array_equal(ep.action[:, 14:], measured)
+        label = ep.action[:, 14:]
+    assert np.abs(label - commands[:, 14:]).max() > 0.05  # the base lags: not the command
+    errors = [np.abs(label[d:] - commands[:len(label) - d, 14:]).mean() for d in range(20)]
+    assert int(np.argmin(errors)) == sim_env.BASE_DELAY
