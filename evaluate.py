@@ -39,7 +39,9 @@ import numpy as np
 from tqdm import tqdm
 
 from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, write_mp4
+from robot import BASE_DELAY as ROBOT_BASE_DELAY
 from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
+from sim_env import BASE_DELAY as SIM_BASE_DELAY
 from sim_env import TASKS, SimEnv
 
 
@@ -55,7 +57,8 @@ class Config:
     query_every: int | None = None          # q: steps between policy queries; None means k - d (whole chunk open loop)
     temporal_ensemble: bool = False         # query every step and average all predictions for the step
     ensemble_m: float = 0.01                # temporal ensembling weights exp(-m * i), i = 0 for the oldest prediction
-    base_delay: int = 0                     # d: base actions are taken d steps ahead in the chunk
+    base_delay: int | None = None           # d: base actions are taken d steps ahead in the chunk; None: the
+                                            # sim's measured lag for mobile tasks (0 for static), 13 on the robot
     seed: int = 100000                      # first scene seed; seeds of training episodes are skipped
     max_steps: int | None = None            # steps per trial; None means the task's episode_len
     videos: int = 2                         # mp4s of the first N trials
@@ -156,33 +159,48 @@ class ChunkExecutor:
 # the paper's success table
 
 
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float] | None:
+    """The 95% Wilson score interval of a success rate: unlike rate +- z * se, it stays inside [0, 1] and is
+    not zero-width at 0/n or n/n, which small evaluations hit often. None without trials."""
+    if trials == 0:
+        return None
+    p, n = successes / trials, trials
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def success_table(records: Sequence[dict], stage_names: Sequence[str]) -> dict:
     """Per-sub-task success over attempts (Table 1 of the paper) and the whole-task success.
 
     A record's "stage" is how many sub-tasks the trial finished, in order. Sub-task i is attempted by the
     trials that finished sub-task i-1 (every trial for the first), so its rate says how often the policy
-    gets past it once there. Each entry has successes, attempts and rate (a fraction, None without attempts).
+    gets past it once there. Each entry has successes, attempts, rate (a fraction, None without attempts) and
+    ci95, the rate's 95% Wilson interval (None without attempts).
     """
     stages = [int(r["stage"]) for r in records]
     rows = []
     for i, name in enumerate(stage_names):
         attempts, successes = sum(s >= i for s in stages), sum(s > i for s in stages)
         rows.append({"name": name, "successes": successes, "attempts": attempts,
-                     "rate": successes / attempts if attempts else None})
+                     "rate": successes / attempts if attempts else None,
+                     "ci95": wilson_interval(successes, attempts)})
     ok = sum(bool(r["success"]) for r in records)
     whole = {"name": "whole task", "successes": ok, "attempts": len(records),
-             "rate": ok / len(records) if records else None}
+             "rate": ok / len(records) if records else None, "ci95": wilson_interval(ok, len(records))}
     return {"stages": rows, "whole_task": whole}
 
 
 def _cell(entry: dict) -> str:
     if entry["rate"] is None:
         return "-"
-    return f"{100 * entry['rate']:.0f} ({entry['successes']}/{entry['attempts']})"
+    lo, hi = entry["ci95"]
+    return f"{100 * entry['rate']:.0f} ({entry['successes']}/{entry['attempts']}) [{100 * lo:.0f}-{100 * hi:.0f}]"
 
 
 def markdown_table(table: dict, label: str = "success %") -> str:
-    """The table as Markdown: one column per sub-task, then the whole task, as in the paper."""
+    """The table as Markdown: one column per sub-task, then the whole task, as in the paper; each cell is the
+    rate in %, (successes/attempts) and [the 95% Wilson interval in %]."""
     names = [row["name"] for row in table["stages"]] + ["*Whole task*"]
     cells = [_cell(row) for row in table["stages"]] + [f"**{_cell(table['whole_task'])}**"]
     return "\n".join([f"| | {' | '.join(names)} |", "|---" * (len(names) + 1) + "|",
@@ -345,8 +363,18 @@ def trial_seeds(start: int, n: int, exclude: set[int]) -> list[int]:
     return seeds
 
 
+def base_delay(cfg: Config) -> int:
+    """--base-delay, or the default: the robot's, the sim's for a mobile task, 0 where the base never moves."""
+    if cfg.base_delay is not None:
+        return cfg.base_delay
+    if cfg.robot:
+        return ROBOT_BASE_DELAY
+    return SIM_BASE_DELAY if cfg.task in TASKS and TASKS[cfg.task].layout == "mobile" else 0
+
+
 def make_executor(policy: Policy, cfg: Config) -> ChunkExecutor:
-    return ChunkExecutor(policy.chunk_size, cfg.query_every, cfg.temporal_ensemble, cfg.base_delay, cfg.ensemble_m)
+    return ChunkExecutor(policy.chunk_size, cfg.query_every, cfg.temporal_ensemble, base_delay(cfg),
+                         cfg.ensemble_m)
 
 
 def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]]) -> list[dict]:
@@ -491,6 +519,9 @@ def report(results: dict) -> str:
                 f"recorded success {r['success']}); {_count(n, 'replay')}, base noise seeds {results['noise_seeds']}.")
         label = "replay"
     lines = [f"# {results['task']}", "", what, "", markdown_table(results, label), "",
+             "Each cell: success % (successes/attempts) [95% Wilson interval, %]; a sub-task's attempts are the "
+             "trials that finished the one before it." + ("" if n >= 50 else
+                                                          f" With {n} trials this is a smoke test, not a claim."),
              f"Mean episode length {results['mean_length']:.1f} steps."]
     lat = results["latency"]
     if lat:
@@ -535,7 +566,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     p.add_argument("--ensemble-m", type=float, default=d.ensemble_m, metavar="M",
                    help="temporal ensembling weights exp(-M i), i = 0 for the oldest (default: %(default)s)")
     p.add_argument("--base-delay", type=int, default=d.base_delay, metavar="D",
-                   help="take base actions D steps ahead in each chunk (default: %(default)s)")
+                   help=f"take base actions D steps ahead in each chunk (default: {SIM_BASE_DELAY} in sim for a "
+                        f"mobile task, the measured lag of its base; 0 for a static one; {ROBOT_BASE_DELAY} on the "
+                        "robot)")
     p.add_argument("--seed", type=int, default=d.seed, help="first scene seed; training seeds are skipped "
                                                             "(default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=d.max_steps, metavar="T",

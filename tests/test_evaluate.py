@@ -15,7 +15,15 @@ import evaluate
 import robot
 import teleop
 from episodes import Episode
-from evaluate import ChunkExecutor, Config, evaluate_policy, markdown_table, replay_noise_seeds, success_table
+from evaluate import (
+    ChunkExecutor,
+    Config,
+    evaluate_policy,
+    markdown_table,
+    replay_noise_seeds,
+    success_table,
+    wilson_interval,
+)
 from sim_env import SimEnv
 from tests.emulators import EmulatedRig
 
@@ -164,9 +172,13 @@ def test_success_table_divides_by_attempts():
     table = success_table(records([4, 2, 2, 0], 4), ["a", "b", "c", "d"])
     assert [(r["successes"], r["attempts"]) for r in table["stages"]] == [(3, 4), (3, 3), (1, 3), (1, 1)]
     assert [r["rate"] for r in table["stages"]] == pytest.approx([0.75, 1.0, 1 / 3, 1.0])
-    assert table["whole_task"] == {"name": "whole task", "successes": 1, "attempts": 4, "rate": 0.25}
+    whole = table["whole_task"]
+    assert {k: whole[k] for k in ("name", "successes", "attempts", "rate")} == {
+        "name": "whole task", "successes": 1, "attempts": 4, "rate": 0.25}
+    assert whole["ci95"] == pytest.approx((0.0456, 0.6994), abs=1e-4)
     assert markdown_table(table) == ("| | a | b | c | d | *Whole task* |\n|---|---|---|---|---|---|\n"
-                                     "| success % | 75 (3/4) | 100 (3/3) | 33 (1/3) | 100 (1/1) | **25 (1/4)** |")
+                                     "| success % | 75 (3/4) [30-95] | 100 (3/3) [44-100] | 33 (1/3) [6-79] "
+                                     "| 100 (1/1) [21-100] | **25 (1/4) [5-70]** |")
     # the whole-task rate is the product of the sub-task rates
     assert np.prod([r["rate"] for r in table["stages"]]) == pytest.approx(table["whole_task"]["rate"])
 
@@ -175,7 +187,16 @@ def test_success_table_without_attempts_shows_a_dash():
     table = success_table(records([1, 0], 3), ["a", "b", "c"])
     assert [(r["successes"], r["attempts"], r["rate"]) for r in table["stages"]] == [(1, 2, 0.5), (0, 1, 0.0),
                                                                                    (0, 0, None)]
-    assert markdown_table(table, "x").splitlines()[-1] == "| x | 50 (1/2) | 0 (0/1) | - | **0 (0/2)** |"
+    assert table["stages"][2]["ci95"] is None
+    assert markdown_table(table, "x").splitlines()[-1] == ("| x | 50 (1/2) [9-91] | 0 (0/1) [0-79] | - "
+                                                           "| **0 (0/2) [0-66]** |")
+
+
+@pytest.mark.parametrize("k,n,expected", [(0, 10, (0.0, 0.2775)), (10, 10, (0.7225, 1.0)), (40, 50, (0.6696, 0.8876)),
+                                          (25, 50, (0.3664, 0.6336))])
+def test_wilson_interval_matches_published_values(k, n, expected):
+    assert wilson_interval(k, n) == pytest.approx(expected, abs=1e-4)
+    assert wilson_interval(0, 0) is None
 
 
 # -----------------------------------------------------------------------------
@@ -238,7 +259,8 @@ def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
     assert saved["trials"] == trials and saved["policy"]["step"] == 7 and saved["execution"]["query_every"] == 1
     assert saved["settings"]["task"] == "transfer_cube"
     md = (tmp_path / "results.md").read_text()
-    assert "| step 7 | 50 (1/2) | 100 (1/1) | 100 (1/1) | 100 (1/1) | **50 (1/2)** |" in md
+    assert ("| step 7 | 50 (1/2) [9-91] | 100 (1/1) [21-100] | 100 (1/1) [21-100] | 100 (1/1) [21-100] "
+            "| **50 (1/2) [9-91]** |") in md
 
     videos = sorted(tmp_path.glob("*.mp4"))
     assert [v.name for v in videos] == ["trial_0_seed_100001.mp4"] == [trials[0]["video"]]
@@ -307,10 +329,11 @@ def error_lines(result: subprocess.CompletedProcess) -> list[str]:
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory) -> Path:
-    """One mobile_handover episode recorded by the real teleop loop with the scripted expert, tiny images."""
+    """One mobile_handover episode recorded by the real teleop loop with the scripted expert, tiny images; base
+    labelled with the commands sent, so that replaying it with its own noise repeats it exactly."""
     out = tmp_path_factory.mktemp("data")
     assert teleop.main(["--sim", "--task", "mobile_handover", "--episodes", "1", "--seed", "3", "--out", str(out),
-                        "--image-size", str(H), str(W)]) == 0
+                        "--image-size", str(H), str(W), "--base-label", "command"]) == 0
     return out / "episode_0.hdf5"
 
 
@@ -321,7 +344,7 @@ def test_replay_with_the_recorded_noise_reproduces_the_recording(recording, tmp_
     result = run_cli("--sim", "--task", "mobile_handover", "--replay", recording, "--replay-noise-seed", "recorded",
                      "--trials", "1", "--videos", "1", "--out", tmp_path)
     assert result.returncode == 0, result.stderr
-    assert "Open-loop replay" in result.stdout and "**100 (1/1)**" in result.stdout
+    assert "Open-loop replay" in result.stdout and "**100 (1/1) [21-100]**" in result.stdout
     results = json.loads((tmp_path / "results.json").read_text())
     trial = results["trials"][0]
     assert (trial["seed"], trial["noise_seed"]) == (3, "recorded")
@@ -391,7 +414,8 @@ def test_robot_trials_drive_the_arms_and_base_and_the_operator_judges(tmp_path, 
     with EmulatedRig(tmp_path / "rig") as rig:
         config = rig.write_config(tmp_path / "robot.json")
         args = ["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--stages", "grasp", "wipe", "place",
-                "--trials", "2", "--max-steps", "30", "--videos", "1", "--query-every", "2", "--config", str(config)]
+                "--trials", "2", "--max-steps", "30", "--videos", "1", "--query-every", "2", "--base-delay", "0",
+                "--config", str(config)]
         assert evaluate.main(args) == 0
         commands = list(rig.tracer.commands)
         goal = robot.ticks_to_rad(robot.to_signed(rig.arms["follower_left"].get(1, robot.GOAL_POSITION, 4), 4))
@@ -419,7 +443,7 @@ def test_a_fault_on_the_robot_keeps_the_finished_trials(tmp_path, monkeypatch, c
         monkeypatch.setattr("builtins.input", lambda prompt="": chain.silence(6) or "1" if "how many" in prompt
                             else "")  # the servo drops out after the first trial is judged
         rc = evaluate.main(["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--trials", "3", "--max-steps", "10",
-                            "--videos", "0", "--config", str(config)])
+                            "--videos", "0", "--base-delay", "0", "--config", str(config)])
         assert rc == 1 and rig.tracer.commands[-1] == (0.0, 0.0)
     err = capsys.readouterr().err
     assert "follower_right arm: servo 6" in err and "arms holding" in err
