@@ -49,6 +49,7 @@ class ACTConfig:
     latent_dim: int = 32  # size of the CVAE style variable z
     kl_weight: float = 10.0  # beta: weight of the KL term in the loss
     shared_backbone: bool = False  # one ResNet18 for all cameras (ACT) or one per camera (Mobile ALOHA)
+    backbone_norm: str = "frozen_bn"  # frozen_bn (for ImageNet weights) or group_norm (trained from scratch)
     lr: float = 2e-5  # AdamW learning rate of everything but the backbones
     lr_backbone: float = 1e-5  # AdamW learning rate of the ResNet18 backbones
     weight_decay: float = 1e-4  # AdamW weight decay, all parameters
@@ -59,6 +60,8 @@ class ACTConfig:
             raise ValueError(f"hidden_dim {self.hidden_dim} must be divisible by nheads {self.nheads}")
         if self.hidden_dim % 4:  # each image axis gets hidden_dim/2 channels of sin-cos pairs
             raise ValueError(f"hidden_dim {self.hidden_dim} must be a multiple of 4")
+        if self.backbone_norm not in ("frozen_bn", "group_norm"):
+            raise ValueError(f"backbone_norm must be frozen_bn or group_norm, got {self.backbone_norm!r}")
         for name in ("state_dim", "action_dim", "n_cameras", "chunk_size", "enc_layers", "dec_layers", "latent_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -69,8 +72,10 @@ PRESETS: dict[str, ACTConfig] = {
     "paper": ACTConfig(),
     # trains on 2 CPU cores in minutes to hours; chunk 45 kept so base delay and chunking mean the same as on the
     # robot. The backbone usually starts from random weights here (no download), so it learns at the full rate.
+    # A ResNet18 from random weights with frozen batch norm has no normalization at all, and learns slowly;
+    # group norm (as Diffusion Policy trains its encoders from scratch) is used instead.
     "cpu": ACTConfig(hidden_dim=256, dim_feedforward=1024, enc_layers=2, dec_layers=4, nheads=8,
-                     lr=1e-4, lr_backbone=1e-4, batch_size=8),
+                     backbone_norm="group_norm", lr=1e-4, lr_backbone=1e-4, batch_size=8),
     # tests: every part present, each as small as it goes; no dropout, which only slows a 32-wide model down
     "tiny": ACTConfig(hidden_dim=32, dim_feedforward=64, enc_layers=1, dec_layers=1, nheads=2, chunk_size=10,
                       dropout=0.0, lr=3e-3, lr_backbone=1e-4, batch_size=4),
@@ -110,19 +115,26 @@ class FrozenBatchNorm2d(nn.Module):
         return x * scale.to(x.dtype)[:, None, None] + shift.to(x.dtype)[:, None, None]
 
 
+def group_norm(channels: int) -> nn.GroupNorm:
+    """16 channels a group, as Diffusion Policy's encoders trained from scratch use."""
+    return nn.GroupNorm(channels // 16, channels)
+
+
+NORMS = {"frozen_bn": FrozenBatchNorm2d, "group_norm": group_norm}
+
+
 class BasicBlock(nn.Module):
     """Two 3x3 convs with a residual; a 1x1 conv matches the shortcut when the shape changes."""
 
-    def __init__(self, c_in: int, c_out: int, stride: int):
+    def __init__(self, c_in: int, c_out: int, stride: int, norm=FrozenBatchNorm2d):
         super().__init__()
         self.conv1 = nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1, bias=False)
-        self.bn1 = FrozenBatchNorm2d(c_out)
+        self.bn1 = norm(c_out)
         self.conv2 = nn.Conv2d(c_out, c_out, 3, padding=1, bias=False)
-        self.bn2 = FrozenBatchNorm2d(c_out)
+        self.bn2 = norm(c_out)
         self.downsample = None
         if stride != 1 or c_in != c_out:
-            self.downsample = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False),
-                                            FrozenBatchNorm2d(c_out))
+            self.downsample = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False), norm(c_out))
 
     def forward(self, x: Tensor) -> Tensor:
         out = F.relu(self.bn1(self.conv1(x)))
@@ -132,17 +144,21 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18(nn.Module):
-    """ResNet18 up to layer4 (512 channels, stride 32), named like torchvision's so its weight files load."""
+    """ResNet18 up to layer4 (512 channels, stride 32), named like torchvision's so its weight files load.
 
-    def __init__(self):
+    norm "frozen_bn" is ResNet18 as ACT uses it, for ImageNet weights; "group_norm" for training from scratch."""
+
+    def __init__(self, norm: str = "frozen_bn"):
         super().__init__()
+        self.norm = norm
+        layer = NORMS[norm]
         self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
-        self.bn1 = FrozenBatchNorm2d(64)
+        self.bn1 = layer(64)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
-        self.layer1 = nn.Sequential(BasicBlock(64, 64, 1), BasicBlock(64, 64, 1))
-        self.layer2 = nn.Sequential(BasicBlock(64, 128, 2), BasicBlock(128, 128, 1))
-        self.layer3 = nn.Sequential(BasicBlock(128, 256, 2), BasicBlock(256, 256, 1))
-        self.layer4 = nn.Sequential(BasicBlock(256, 512, 2), BasicBlock(512, 512, 1))
+        self.layer1 = nn.Sequential(BasicBlock(64, 64, 1, layer), BasicBlock(64, 64, 1, layer))
+        self.layer2 = nn.Sequential(BasicBlock(64, 128, 2, layer), BasicBlock(128, 128, 1, layer))
+        self.layer3 = nn.Sequential(BasicBlock(128, 256, 2, layer), BasicBlock(256, 256, 1, layer))
+        self.layer4 = nn.Sequential(BasicBlock(256, 512, 2, layer), BasicBlock(512, 512, 1, layer))
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
@@ -257,7 +273,8 @@ class ACT(nn.Module):
         self.cfg = cfg
         d = cfg.hidden_dim
         # vision: ResNet18(s) and one 1x1 projection shared by all cameras
-        self.backbones = nn.ModuleList(ResNet18() for _ in range(1 if cfg.shared_backbone else cfg.n_cameras))
+        self.backbones = nn.ModuleList(ResNet18(cfg.backbone_norm)
+                                       for _ in range(1 if cfg.shared_backbone else cfg.n_cameras))
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False)
         self.input_proj = nn.Conv2d(BACKBONE_CHANNELS, d, 1)
@@ -365,6 +382,9 @@ class ACT(nn.Module):
             raise ValueError(f"{path}: not a state dict (a dict of parameter name -> tensor)")
         state = {k: v for k, v in state.items() if not k.startswith("fc.") and not k.endswith(".num_batches_tracked")}
         expected = self.backbones[0].state_dict()
+        if self.cfg.backbone_norm == "group_norm" and any(k.endswith("running_mean") for k in state):
+            raise ValueError(f"{path}: a batch-norm ResNet18 (e.g. ImageNet weights), but this model's backbone uses "
+                             "group norm; train with backbone_norm frozen_bn (--backbone-norm frozen_bn) to load it")
         problems = []
         if missing := sorted(expected.keys() - state.keys()):
             problems.append(f"missing keys {missing}")

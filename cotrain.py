@@ -54,9 +54,14 @@ class TrainConfig:
     batch_size: int | None = None   # samples per step and process (default: the preset's)
     lr: float | None = None         # learning rate (default: the preset's)
     lr_backbone: float | None = None  # backbone learning rate (default: the preset's)
+    lr_schedule: str = "constant"   # constant, or cosine: linear warm-up, then cosine decay to 0 at the last step
+    warmup_steps: int = 500         # cosine: steps of linear warm-up from 0
     shared_backbone: bool = False   # one ResNet18 for all cameras instead of one per camera (faster on a CPU)
+    backbone_norm: str | None = None  # frozen_bn or group_norm in the backbone (default: the preset's)
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
+    cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
     augment: bool = False           # random crop, small rotation and colour jitter, shared by all cameras
+    qpos_noise: float = 0.0         # std of Gaussian noise on the training qpos input (rad; grippers 0..1)
     train_ratio: float = 0.9        # share of mobile episodes used for training; the rest validate
     val_every: int = 200            # steps between validations (and checkpoints)
     val_batches: int = 8            # batches per validation
@@ -96,7 +101,7 @@ class EpisodeSet:
                     cameras = tuple(c for c in ep.camera_names if c != "cam_low")
                 missing = [c for c in cameras if c not in ep.camera_names]
                 if missing:
-                    raise EpisodeError(f"{path}: lacks camera(s) {missing}; the mobile data has {list(cameras)}")
+                    raise EpisodeError(f"{path}: lacks camera(s) {missing}; training uses {list(cameras)}")
                 self.qpos.append(ep.qpos)
                 self.action.append(ep.action)
                 self.seeds.append(ep.attrs.get("seed"))
@@ -178,11 +183,12 @@ class Mixture(Dataset):
     """
 
     def __init__(self, mobile: Pool, static: Pool | None, stats: dict, chunk_size: int, image_size, seed: int,
-                 static_prob, augment: bool = False):
+                 static_prob, augment: bool = False, qpos_noise: float = 0.0):
         self.mobile, self.static = mobile, static
         self.stats = {k: v.astype(np.float32) for k, v in stats.items()}
         self.chunk_size, self.image_size, self.seed, self.augment = chunk_size, tuple(image_size), seed, augment
         self.static_prob = static_prob  # a float, or a function of the sample number (pretraining schedules)
+        self.qpos_noise = qpos_noise
 
     def __len__(self) -> int:
         return 2 ** 62  # sample numbers come from StepSampler, not from this length
@@ -208,10 +214,13 @@ class Mixture(Dataset):
         if self.augment:
             images = augment_images(images, rng)
         s = self.stats
+        qpos = data.qpos[i][t]
+        if self.qpos_noise:  # the state seen, not the action targets: a copy of the motion so far says less
+            qpos = qpos + rng.normal(0.0, self.qpos_noise, qpos.shape).astype(np.float32)
         action = (action - s["action_mean"]) / s["action_std"]
         action[is_pad] = 0.0
         return {
-            "qpos": torch.from_numpy((data.qpos[i][t] - s["qpos_mean"]) / s["qpos_std"]),
+            "qpos": torch.from_numpy((qpos - s["qpos_mean"]) / s["qpos_std"]),
             "images": torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0),
             "action": torch.from_numpy(action),
             "is_pad": torch.from_numpy(is_pad),
@@ -392,11 +401,13 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError("--mobile needs at least one episode folder")
     if cfg.policy not in POLICIES:
         raise ValueError(f"unknown --policy {cfg.policy!r}: expected one of {list(POLICIES)}")
+    if cfg.lr_schedule not in ("constant", "cosine"):
+        raise ValueError(f"--lr-schedule must be constant or cosine, got {cfg.lr_schedule!r}")
     if not 0.0 <= cfg.static_prob <= 1.0:
         raise ValueError(f"--static-prob must be within [0, 1], got {cfg.static_prob}")
 
     resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
-    mobile = EpisodeSet(cfg.mobile)
+    mobile = EpisodeSet(cfg.mobile, tuple(cfg.cameras) if cfg.cameras else None)
     static = EpisodeSet(cfg.static, mobile.cameras) if cfg.static else None
     stats = norm_stats(mobile)  # the mobile task's statistics alone
     train_eps, val_eps = split_episodes(len(mobile), cfg.train_ratio, cfg.seed)
@@ -404,7 +415,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
 
     model_cls, config_cls, config_from_preset = POLICIES[cfg.policy]
     overrides = {k: v for k, v in (("lr", cfg.lr), ("lr_backbone", cfg.lr_backbone),
-                                   ("batch_size", cfg.batch_size)) if v is not None}
+                                   ("batch_size", cfg.batch_size), ("backbone_norm", cfg.backbone_norm))
+                 if v is not None}
     if cfg.shared_backbone:
         overrides["shared_backbone"] = True
     model_cfg = (config_cls(**resume["config"]) if resume else
@@ -415,6 +427,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         model.load_backbone(cfg.backbone_weights)
     model.to(device)
     optimizer = torch.optim.AdamW(model.param_groups(), fused=device.type in ("cpu", "cuda"))
+    base_lrs = [group["lr"] for group in optimizer.param_groups]  # the schedule scales these
     step, best, log = 0, math.inf, []
     if resume:
         model.load_state_dict(resume["model"])
@@ -437,7 +450,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError("--pretrain-steps needs --static data")
     static_prob = (StaticSchedule(cfg.pretrain_steps * per_step) if cfg.pretrain_steps else cfg.static_prob)
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
-                        stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, cfg.augment)
+                        stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, cfg.augment, cfg.qpos_noise)
     loader = DataLoader(train_set, batch_size=B, sampler=StepSampler(step, total, B, rank, world),
                         num_workers=cfg.workers, prefetch_factor=4 if cfg.workers else None,
                         generator=torch.Generator().manual_seed(cfg.seed))  # leaves the global RNG to dropout
@@ -486,12 +499,14 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
                 losses = net(batch)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
+            for group, base in zip(optimizer.param_groups, base_lrs, strict=True):
+                group["lr"] = base * lr_factor(cfg, step, total)
             optimizer.step()
             step += 1
             if not master:
                 continue
             row = {"step": step, **{k: float(v.detach()) for k, v in losses.items()},
-                   "static_frac": float(batch["is_static"].float().mean())}
+                   "static_frac": float(batch["is_static"].float().mean()), "lr": optimizer.param_groups[0]["lr"]}
             now = time.perf_counter()
             if step % 10 == 0 or step == total:
                 row["samples_per_s"] = (step - n_last) * per_step / (now - t_last)
@@ -519,6 +534,17 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     return {"best_val": best, "step": step, "out": str(out)}
 
 
+def lr_factor(cfg: TrainConfig, step: int, total: int) -> float:
+    """The learning rate of optimizer step `step` (0-based) as a fraction of the configured one; a function of
+    the step alone, so a resumed run continues the schedule exactly."""
+    if cfg.lr_schedule == "constant":
+        return 1.0
+    if step < cfg.warmup_steps:
+        return (step + 1) / cfg.warmup_steps
+    span = max(1, total - cfg.warmup_steps)
+    return 0.5 * (1 + math.cos(math.pi * (step - cfg.warmup_steps) / span))
+
+
 def mobile_image_size(data: EpisodeSet) -> tuple[int, int]:
     return tuple(data.images(0, 0)[0].shape[:2])
 
@@ -539,9 +565,14 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--lr", type=float, default=d.lr)
     p.add_argument("--lr-backbone", type=float, default=d.lr_backbone)
+    p.add_argument("--lr-schedule", default=d.lr_schedule, choices=["constant", "cosine"])
+    p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
     p.add_argument("--shared-backbone", action="store_true")
+    p.add_argument("--backbone-norm", default=d.backbone_norm, choices=["frozen_bn", "group_norm"])
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"))
+    p.add_argument("--cameras", nargs="+", default=d.cameras, metavar="CAM")
     p.add_argument("--augment", action="store_true")
+    p.add_argument("--qpos-noise", type=float, default=d.qpos_noise)
     p.add_argument("--train-ratio", type=float, default=d.train_ratio)
     p.add_argument("--val-every", type=int, default=d.val_every)
     p.add_argument("--val-batches", type=int, default=d.val_batches)

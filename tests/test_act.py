@@ -266,3 +266,17 @@ def test_tiny_act_overfits_four_samples():
                 break
     assert errors[-1] < 0.1, errors
     assert errors[0] > 0.2  # it did have something to learn
+
+
+def test_group_norm_backbone_trains_from_scratch_and_refuses_batch_norm_weights(tmp_path):
+    cfg = make_config("cpu", n_cameras=1)
+    assert cfg.backbone_norm == "group_norm" and PRESETS["paper"].backbone_norm == "frozen_bn"
+    model = ACT(make_config("tiny", n_cameras=1, backbone_norm="group_norm"))
+    norms = [m for m in model.backbones[0].modules() if isinstance(m, torch.nn.GroupNorm)]
+    assert len(norms) == 20 and all(m.weight.requires_grad for m in norms)  # every conv normalized, and learned
+    path = tmp_path / "imagenet.pth"
+    randomized_resnet_file(path)
+    with pytest.raises(ValueError, match="batch-norm ResNet18.*--backbone-norm frozen_bn"):
+        model.load_backbone(str(path))
+    with pytest.raises(ValueError, match="backbone_norm"):
+        make_config("tiny", backbone_norm="layer_norm")

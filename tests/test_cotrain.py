@@ -77,6 +77,18 @@ def test_static_fraction_matches_static_prob_and_static_base_is_zero(data):
             assert it["images"].dtype == torch.float32 and float(it["images"].max()) <= 1.0
 
 
+def test_qpos_noise_perturbs_the_state_seen_not_the_targets(data):
+    mobile = EpisodeSet([data["mobile"]])
+    stats = norm_stats(mobile)
+    clean = Mixture(Pool(mobile, np.arange(4)), None, stats, 10, (H, W), seed=0, static_prob=0.0)
+    noisy = Mixture(Pool(mobile, np.arange(4)), None, stats, 10, (H, W), seed=0, static_prob=0.0, qpos_noise=0.05)
+    a, b, again = clean[7], noisy[7], noisy[7]
+    torch.testing.assert_close(a["action"], b["action"])  # the same sample, the same targets
+    torch.testing.assert_close(a["images"], b["images"])
+    diff = (b["qpos"] - a["qpos"]).numpy() * stats["qpos_std"]  # back in radians
+    assert 0.01 < diff.std() < 0.1 and torch.equal(b["qpos"], again["qpos"])  # noise of that size, seeded by n
+
+
 def test_stats_come_from_mobile_data_only(data, tmp_path):
     mobile = EpisodeSet([data["mobile"]])
     stats = norm_stats(mobile)
@@ -133,6 +145,30 @@ def test_resume_gives_the_same_next_losses(data, tmp_path):
     a, b = losses(full), losses(part)
     assert len(a) == len(b) == 8
     np.testing.assert_allclose(a, b, rtol=1e-5)
+
+
+def test_cosine_schedule_warms_up_decays_and_resumes(data, tmp_path):
+    cfg = TrainConfig(lr_schedule="cosine", warmup_steps=4)
+    factors = [cotrain.lr_factor(cfg, s, 20) for s in range(20)]
+    assert factors[:4] == pytest.approx([0.25, 0.5, 0.75, 1.0])
+    assert np.all(np.diff(factors[3:]) <= 0) and factors[-1] < 0.01
+    assert cotrain.lr_factor(TrainConfig(), 7, 20) == 1.0
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    train(tiny_cfg(data, full, steps=8, val_every=4, lr_schedule="cosine", warmup_steps=3, lr=1e-3))
+    train(tiny_cfg(data, part, steps=4, val_every=4, lr_schedule="cosine", warmup_steps=3, lr=1e-3))
+    train(tiny_cfg(data, part, steps=8, val_every=4, lr_schedule="cosine", warmup_steps=3, lr=1e-3, resume=True))
+    logged = [[json.loads(line)["lr"] for line in (run / "log.jsonl").read_text().splitlines()] for run in (full, part)]
+    expected = [1e-3 * cotrain.lr_factor(TrainConfig(lr_schedule="cosine", warmup_steps=3), s, 8) for s in range(8)]
+    assert logged[0] == pytest.approx(expected) and logged[1] == pytest.approx(expected)
+
+
+def test_cameras_pick_what_the_policy_sees(data, tmp_path):
+    train(tiny_cfg(data, tmp_path / "a", steps=2, val_every=2, cameras=["cam_right_wrist", "cam_high"]))
+    ckpt = torch.load(tmp_path / "a" / "policy_last.ckpt", weights_only=True)
+    assert ckpt["camera_names"] == ["cam_right_wrist", "cam_high"] and ckpt["config"]["n_cameras"] == 2
+    with pytest.raises(EpisodeError, match="episode_0.hdf5: lacks camera.*cam_top"):
+        train(tiny_cfg(data, tmp_path / "b", cameras=["cam_top"]))
 
 
 def test_tiny_act_overfits_two_short_episodes(tmp_path):
