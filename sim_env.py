@@ -296,7 +296,7 @@ class BaseModel:
 # The base delay d (steps) a policy trained on sim recordings should execute with: with base_action labelled as
 # the measured velocity (teleop.py's default, as on the robot), the measured velocity matches the command d steps
 # earlier best (BaseModel's 3-step delay, its 0.12 s lag, and the label taken before the step); measured on the
-# open_drawer expert, tests/test_sim_env.py checks it.
+# open_drawer expert, tests/test_teleop.py checks it.
 BASE_DELAY = 9
 
 
