@@ -1,24 +1,66 @@
 #!/usr/bin/env bash
-# The main job in sim, end to end on a CPU: record demonstrations of a mobile task and of a static
-# (co-training) task, co-train ACT on both, then evaluate it on unseen scenes and print the success table.
-# Sized to finish in about a quarter of an hour on two CPU cores; every setting can be changed from outside:
-#   TASK=mobile_handover EPISODES=30 STEPS=5000 bash sim_pipeline.sh
+# A whole experiment in sim, end to end on a CPU: record demonstrations of a task (and of a static task to
+# co-train with), train ACT on them, evaluate it on unseen scenes and print the per-sub-task success table.
+# The defaults are the main job: a mobile task co-trained with static data, sized for two CPU cores. Every
+# setting can be changed from outside, e.g. a static task alone, or another budget:
+#   TASK=transfer_cube STATIC_TASK= EPISODES=50 STEPS=12000 TRIALS=50 bash sim_pipeline.sh
+# With RESULTS=DIR the evaluation's results.md/json, the training log and curve, the phase times and this
+# command are copied to DIR (the results/ folder the README cites); datasets and checkpoints stay in OUT.
 set -euo pipefail
 cd "$(dirname "$0")"
 PY=${PYTHON:-python}
-TASK=${TASK:-open_drawer}            # the mobile task
-STATIC_TASK=${STATIC_TASK:-transfer_cube}
-EPISODES=${EPISODES:-20}             # mobile demonstrations
+TASK=${TASK:-open_drawer}            # the task the policy learns (a mobile one for co-training)
+STATIC_TASK=${STATIC_TASK-transfer_cube}  # static task to co-train with; empty: no static data
+EPISODES=${EPISODES:-20}             # demonstrations of TASK (scene seeds 0..)
 STATIC_EPISODES=${STATIC_EPISODES:-10}
 SIZE=${SIZE:-"60 80"}                # camera resolution: rendering and the backbone dominate the cost
 STEPS=${STEPS:-1500}                 # training steps
 STATIC_PROB=${STATIC_PROB:-0.5}      # 0 turns co-training off
-TRIALS=${TRIALS:-10}
+SEED=${SEED:-0}                      # training seed (weights, split, samples)
+TRIALS=${TRIALS:-10}                 # evaluation trials, on scene seeds no demonstration used
+TRAIN_ARGS=${TRAIN_ARGS:-}           # more cotrain.py flags
+EVAL_ARGS=${EVAL_ARGS:-}             # more evaluate.py flags
 OUT=${OUT:-runs/sim_pipeline}        # everything this script makes goes here, anew each run
+RESULTS=${RESULTS:-}                 # if set: where the results are copied
 
 rm -rf "$OUT"
+mkdir -p "$OUT"
+t0=$(date +%s)
+# shellcheck disable=SC2086
 $PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$OUT/data/$TASK" --image-size $SIZE
-$PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$OUT/data/static" --image-size $SIZE
-$PY cotrain.py --mobile "$OUT/data/$TASK" --static "$OUT/data/static" --static-prob "$STATIC_PROB" \
-    --policy act --preset cpu --shared-backbone --bf16 --steps "$STEPS" --val-every 250 --out "$OUT/act"
-$PY evaluate.py --ckpt "$OUT/act/policy_best.ckpt" --sim --task "$TASK" --trials "$TRIALS"
+static=()
+if [ -n "$STATIC_TASK" ]; then
+    # shellcheck disable=SC2086
+    $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$OUT/data/static" \
+        --image-size $SIZE
+    static=(--static "$OUT/data/static" --static-prob "$STATIC_PROB")
+fi
+t1=$(date +%s)
+# shellcheck disable=SC2086
+$PY cotrain.py --mobile "$OUT/data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone --bf16 \
+    --steps "$STEPS" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
+t2=$(date +%s)
+# shellcheck disable=SC2086
+$PY evaluate.py --ckpt "$OUT/act/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" --out "$OUT/eval" $EVAL_ARGS
+t3=$(date +%s)
+printf '{"collect_s": %d, "train_s": %d, "evaluate_s": %d}\n' $((t1 - t0)) $((t2 - t1)) $((t3 - t2)) > "$OUT/times.json"
+echo "collect $(((t1 - t0) / 60)) min, train $(((t2 - t1) / 60)) min, evaluate $(((t3 - t2) / 60)) min"
+
+if [ -n "$RESULTS" ]; then
+    mkdir -p "$RESULTS"
+    cp "$OUT/eval/results.md" "$OUT/eval/results.json" "$OUT/act/curves.png" "$OUT/times.json" "$RESULTS/"
+    # the training log, every 50th step and every validation: the curve without megabytes of rows
+    $PY -c 'import json, sys
+for line in open(sys.argv[1]):
+    r = json.loads(line)
+    if r["step"] % 50 == 0 or "val_loss" in r:
+        print(line, end="")' "$OUT/act/log.jsonl" > "$RESULTS/log.jsonl"
+    {
+        echo "# the command that made these results, from the repository root"
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE STEPS STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
+            printf '%s=%q ' "$v" "${!v}"
+        done
+        echo "bash sim_pipeline.sh"
+    } > "$RESULTS/command.sh"
+    echo "results copied to $RESULTS"
+fi
