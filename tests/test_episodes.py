@@ -106,7 +106,8 @@ def test_file_layout(tmp_path, compress):
     steps = make_steps(cams=cams)
     path = write(tmp_path, steps, cams=cams, compress=compress, attrs={"success": True})
     with h5py.File(path, "r") as f:
-        assert dict(f.attrs) == {"sim": True, "compress": compress, "success": True}
+        assert dict(f.attrs) == {"sim": True, "compress": compress, "success": True,
+                                 **({"image_codec": "jpeg"} if compress else {})}
         assert set(f) == {"observations", "action", "base_action"} | ({"compress_len"} if compress else set())
         assert set(f["observations"]) == {"qpos", "qvel", "effort", "images"}
         for key, shape in (("observations/qpos", (T, 14)), ("observations/qvel", (T, 14)),

@@ -1,6 +1,7 @@
 """The main job end to end, tiny: collect episodes in sim, co-train ACT on them, evaluate it in sim."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -32,3 +33,20 @@ def test_collect_cotrain_evaluate(tmp_path):
     train_seeds = {0, 1, 2, 3, 4, 5, 6, 7}
     assert not {t["seed"] for t in results["trials"]} & train_seeds
     assert "navigate" in out.stdout
+
+
+def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path):
+    """The one-command experiment script, tiny: static task alone, results copied with the command."""
+    env = {**os.environ, "PYTHON": sys.executable, "TASK": "transfer_cube", "STATIC_TASK": "", "EPISODES": "2",
+           "SIZE": "24 32", "STEPS": "4", "TRIALS": "1", "TRAIN_ARGS": "--preset tiny --workers 0 --val-every 2",
+           "EVAL_ARGS": "--max-steps 20 --videos 0", "OUT": str(tmp_path / "run"), "RESULTS": str(tmp_path / "res")}
+    res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
+    files = sorted(p.name for p in (tmp_path / "res").iterdir())
+    assert files == ["command.sh", "curves.png", "log.jsonl", "results.json", "results.md", "times.json"]
+    results = json.loads((tmp_path / "res" / "results.json").read_text())
+    assert results["task"] == "transfer_cube" and len(results["trials"]) == 1 and results["policy"]["step"] == 4
+    assert not (tmp_path / "run" / "data" / "static").exists()  # STATIC_TASK empty: no co-training data
+    command = (tmp_path / "res" / "command.sh").read_text()
+    assert "TASK=transfer_cube" in command and "STEPS=4" in command and command.rstrip().endswith("sim_pipeline.sh")
+    assert set(json.loads((tmp_path / "res" / "times.json").read_text())) == {"collect_s", "train_s", "evaluate_s"}

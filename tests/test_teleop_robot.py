@@ -188,7 +188,7 @@ def test_real_leaders_drive_the_sim_and_the_keyboard_drives_the_base(rig, tmp_pa
     out = tmp_path / "out"
     rc = teleop.main(["--sim", "--leaders", "--task", "mobile_handover", "--episodes", "1", "--keep-failed",
                       "--max-tries", "1", "--episode-len", "40", "--image-size", "24", "32", "--out", str(out),
-                      "--config", str(config)])
+                      "--config", str(config), "--base-label", "command"])  # the keys' commands, to compare
     assert rc == 1  # 40 steps of sines do not hand a cube over: kept as failed, and the session falls short
     os.close(write)
     [path] = find_episodes(out)
