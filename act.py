@@ -30,6 +30,7 @@ from torch import Tensor, nn
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 BACKBONE_CHANNELS = 512  # ResNet18 layer4
+BACKBONE_NORMS = ("frozen_bn", "group_norm")  # the backbone's normalization layers (NORMS below builds them)
 
 
 @dataclass
@@ -60,8 +61,8 @@ class ACTConfig:
             raise ValueError(f"hidden_dim {self.hidden_dim} must be divisible by nheads {self.nheads}")
         if self.hidden_dim % 4:  # each image axis gets hidden_dim/2 channels of sin-cos pairs
             raise ValueError(f"hidden_dim {self.hidden_dim} must be a multiple of 4")
-        if self.backbone_norm not in ("frozen_bn", "group_norm"):
-            raise ValueError(f"backbone_norm must be frozen_bn or group_norm, got {self.backbone_norm!r}")
+        if self.backbone_norm not in BACKBONE_NORMS:
+            raise ValueError(f"backbone_norm must be one of {list(BACKBONE_NORMS)}, got {self.backbone_norm!r}")
         for name in ("state_dim", "action_dim", "n_cameras", "chunk_size", "enc_layers", "dec_layers", "latent_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -150,7 +151,6 @@ class ResNet18(nn.Module):
 
     def __init__(self, norm: str = "frozen_bn"):
         super().__init__()
-        self.norm = norm
         layer = NORMS[norm]
         self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
         self.bn1 = layer(64)

@@ -35,7 +35,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
-from act import ACT, ACTConfig, make_config
+from act import ACT, BACKBONE_NORMS, ACTConfig, make_config
 from episodes import Episode, EpisodeError, find_episodes
 
 # kind -> (model class, config class, config from a preset name); Diffusion and VINN join here
@@ -568,7 +568,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--lr-schedule", default=d.lr_schedule, choices=["constant", "cosine"])
     p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
     p.add_argument("--shared-backbone", action="store_true")
-    p.add_argument("--backbone-norm", default=d.backbone_norm, choices=["frozen_bn", "group_norm"])
+    p.add_argument("--backbone-norm", default=d.backbone_norm, choices=BACKBONE_NORMS)
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"))
     p.add_argument("--cameras", nargs="+", default=d.cameras, metavar="CAM")
     p.add_argument("--augment", action="store_true")

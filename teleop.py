@@ -202,13 +202,13 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
     partial when cfg.on_fault is "save", and is raised again as RecordingFault. Finished episodes stay.
     """
     session = Session()
+    codec = cfg.image_codec or ("png" if sim else "jpeg")
     bar = tqdm(total=cfg.episodes, desc=cfg.task, unit="episode")
     try:
         for attempt in range(cfg.tries):
             if session.successes >= cfg.episodes:
                 break
             seed = cfg.seed + attempt
-            codec = cfg.image_codec or ("png" if sim else "jpeg")
             writer = EpisodeWriter(cfg.out_dir, robot.camera_names, compress=not cfg.raw, image_codec=codec, sim=sim,
                                    attrs={**attrs, "seed": seed} if sim else attrs)
             try:

@@ -13,6 +13,7 @@ import pytest
 
 import evaluate
 import robot
+import sim_env
 import teleop
 from episodes import Episode
 from evaluate import (
@@ -449,3 +450,10 @@ def test_a_fault_on_the_robot_keeps_the_finished_trials(tmp_path, monkeypatch, c
     assert "follower_right arm: servo 6" in err and "arms holding" in err
     results = json.loads((tmp_path / "eval_wipe" / "results.json").read_text())
     assert [r["stage"] for r in results["trials"]] == [1] and results["whole_task"]["rate"] == 1.0
+
+
+def test_base_delay_defaults_to_the_measured_lag_where_the_base_moves():
+    assert evaluate.base_delay(Config(sim=True, task="open_drawer")) == sim_env.BASE_DELAY
+    assert evaluate.base_delay(Config(sim=True, task="transfer_cube")) == 0  # static: the base never moves
+    assert evaluate.base_delay(Config(robot=True, task="wipe")) == robot.BASE_DELAY
+    assert evaluate.base_delay(Config(sim=True, task="open_drawer", base_delay=2)) == 2
