@@ -486,6 +486,10 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
               + (f", {len(static)} static episodes, static prob {cfg.static_prob}" if static else ", no co-training")
               + f"; cameras {list(mobile.cameras)} at {image_size[0]}x{image_size[1]}; {cfg.policy} "
               f"preset {cfg.preset}, batch {B} x {world} process(es), {device}", file=sys.stderr)
+        if getattr(model_cfg, "backbone_norm", None) == "frozen_bn" and not cfg.backbone_weights and not resume:
+            print("warning: a backbone with frozen batch norm from random weights has no normalization; its output "
+                  "grows until the policy ignores qpos. Pass --backbone-weights FILE or --backbone-norm group_norm",
+                  file=sys.stderr)
     model.train()
     bar = tqdm(total=total, initial=step, desc=out.name, disable=not master, dynamic_ncols=True)
     t_last, n_last = time.perf_counter(), step

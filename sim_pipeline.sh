@@ -14,6 +14,7 @@ STATIC_TASK=${STATIC_TASK-transfer_cube}  # static task to co-train with; empty:
 EPISODES=${EPISODES:-20}             # demonstrations of TASK (scene seeds 0..)
 STATIC_EPISODES=${STATIC_EPISODES:-10}
 SIZE=${SIZE:-"60 80"}                # camera resolution: rendering and the backbone dominate the cost
+CAMERAS=${CAMERAS:-"cam_high cam_left_wrist cam_right_wrist"}  # cameras recorded and seen by the policy
 STEPS=${STEPS:-1500}                 # training steps
 STATIC_PROB=${STATIC_PROB:-0.5}      # 0 turns co-training off
 SEED=${SEED:-0}                      # training seed (weights, split, samples)
@@ -27,17 +28,19 @@ rm -rf "$OUT"
 mkdir -p "$OUT"
 t0=$(date +%s)
 # shellcheck disable=SC2086
-$PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$OUT/data/$TASK" --image-size $SIZE
+$PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$OUT/data/$TASK" --image-size $SIZE \
+    --cameras $CAMERAS
 static=()
 if [ -n "$STATIC_TASK" ]; then
     # shellcheck disable=SC2086
     $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$OUT/data/static" \
-        --image-size $SIZE
+        --image-size $SIZE --cameras $CAMERAS
     static=(--static "$OUT/data/static" --static-prob "$STATIC_PROB")
 fi
 t1=$(date +%s)
 # shellcheck disable=SC2086
 $PY cotrain.py --mobile "$OUT/data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone --bf16 \
+    --cameras $CAMERAS \
     --steps "$STEPS" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
 t2=$(date +%s)
 # shellcheck disable=SC2086
@@ -57,7 +60,7 @@ for line in open(sys.argv[1]):
         print(line, end="")' "$OUT/act/log.jsonl" > "$RESULTS/log.jsonl"
     {
         echo "# the command that made these results, from the repository root"
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE STEPS STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
             printf '%s=%q ' "$v" "${!v}"
         done
         echo "bash sim_pipeline.sh"

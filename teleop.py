@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from episodes import Episode, EpisodeError, EpisodeWriter
+from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter
 from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
 from sim_env import SimEnv
 
@@ -56,6 +56,7 @@ class Config:
     sleep: bool = False                       # park the arms in their rest pose and exit
     seed: int = 0                             # sim: attempt i uses scene seed seed + i
     image_size: tuple[int, int] = (120, 160)  # sim camera resolution (H, W); rendering dominates the cost
+    cameras: tuple[str, ...] = CAMERA_NAMES   # sim: cameras to render and record (fewer record faster)
     raw: bool = False                         # store raw frames instead of compressed ones
     image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
                                               # sim, whose small renders JPEG blurs, jpeg on the robot
@@ -270,7 +271,7 @@ def record_sim(cfg: Config) -> int:
     """Record the scripted expert (or, with cfg.leaders, the real leaders) in sim; exit status 0 once
     cfg.episodes successful episodes are written."""
     try:
-        env = SimEnv(cfg.task, image_size=tuple(cfg.image_size))
+        env = SimEnv(cfg.task, image_size=tuple(cfg.image_size), cameras=tuple(cfg.cameras))
     except ValueError as e:  # an unknown task: SimEnv's message names it and lists the valid ones
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -454,6 +455,8 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                                                             "(default: %(default)s)")
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"),
                    help="sim camera resolution (default: %(default)s)")
+    p.add_argument("--cameras", nargs="+", choices=CAMERA_NAMES, default=d.cameras, metavar="CAM",
+                   help="sim: cameras to render and record, fewer record faster (default: %(default)s)")
     p.add_argument("--raw", action="store_true", help="store raw frames instead of compressed ones")
     p.add_argument("--image-codec", choices=("jpeg", "png"), default=d.image_codec,
                    help="how frames are compressed: jpeg (quality 50, as ALOHA) or png (lossless) (default: png in "
@@ -482,7 +485,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
         p.error("--leaders drives the sim; add --sim (on the robot the leaders always drive)")
     if args.sim and (args.replay or args.sleep):
         p.error("--replay and --sleep act on the robot; for open-loop replay in sim use evaluate.py --replay")
-    args.image_size = tuple(args.image_size)
+    if tuple(args.cameras) != d.cameras and not args.sim:
+        p.error("--cameras picks the sim's cameras; the robot records the cameras its configuration names")
+    args.image_size, args.cameras = tuple(args.image_size), tuple(args.cameras)
     return Config(**vars(args))
 
 

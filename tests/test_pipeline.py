@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import h5py
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -38,7 +40,8 @@ def test_collect_cotrain_evaluate(tmp_path):
 def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path):
     """The one-command experiment script, tiny: static task alone, results copied with the command."""
     env = {**os.environ, "PYTHON": sys.executable, "TASK": "transfer_cube", "STATIC_TASK": "", "EPISODES": "2",
-           "SIZE": "24 32", "STEPS": "4", "TRIALS": "1", "TRAIN_ARGS": "--preset tiny --workers 0 --val-every 2",
+           "SIZE": "24 32", "CAMERAS": "cam_high", "STEPS": "4", "TRIALS": "1",
+           "TRAIN_ARGS": "--preset tiny --workers 0 --val-every 2",
            "EVAL_ARGS": "--max-steps 20 --videos 0", "OUT": str(tmp_path / "run"), "RESULTS": str(tmp_path / "res")}
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
@@ -46,7 +49,11 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     assert files == ["command.sh", "curves.png", "log.jsonl", "results.json", "results.md", "times.json"]
     results = json.loads((tmp_path / "res" / "results.json").read_text())
     assert results["task"] == "transfer_cube" and len(results["trials"]) == 1 and results["policy"]["step"] == 4
+    assert results["policy"]["camera_names"] == ["cam_high"]  # CAMERAS: what is recorded and what the policy sees
+    with h5py.File(tmp_path / "run" / "data" / "transfer_cube" / "episode_0.hdf5") as f:
+        assert list(f["observations/images"]) == ["cam_high"]
     assert not (tmp_path / "run" / "data" / "static").exists()  # STATIC_TASK empty: no co-training data
     command = (tmp_path / "res" / "command.sh").read_text()
-    assert "TASK=transfer_cube" in command and "STEPS=4" in command and command.rstrip().endswith("sim_pipeline.sh")
+    assert "TASK=transfer_cube" in command and "STEPS=4" in command and "CAMERAS=cam_high" in command
+    assert command.rstrip().endswith("sim_pipeline.sh")
     assert set(json.loads((tmp_path / "res" / "times.json").read_text())) == {"collect_s", "train_s", "evaluate_s"}

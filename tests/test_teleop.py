@@ -9,7 +9,7 @@ import pytest
 
 import sim_env
 import teleop
-from episodes import DT, Episode, EpisodeWriter
+from episodes import DT, Episode, EpisodeWriter, read_episode
 from sim_env import SimEnv
 from teleop import record_episode
 
@@ -261,3 +261,17 @@ def test_sim_base_label_is_the_measured_velocity_and_lags_by_the_base_delay(tmp_
     assert np.abs(label - commands[:, 14:]).max() > 0.05  # the base lags: not the command
     errors = [np.abs(label[d:] - commands[:len(label) - d, 14:]).mean() for d in range(20)]
     assert int(np.argmin(errors)) == sim_env.BASE_DELAY
+
+
+def test_cli_records_only_the_cameras_asked_for_and_the_same_episode(recorded, tmp_path, capsys):
+    """--cameras renders fewer cameras, not another episode: the frames it keeps and the actions are identical."""
+    out, _ = recorded
+    assert teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--seed", "0", "--out",
+                        str(tmp_path), "--cameras", "cam_high", *TINY]) == 0
+    full, high = read_episode(out / "episode_0.hdf5"), read_episode(tmp_path / "episode_0.hdf5")
+    assert list(high["images"]) == ["cam_high"] and len(full["images"]) == 3
+    np.testing.assert_array_equal(high["images"]["cam_high"], full["images"]["cam_high"])
+    np.testing.assert_array_equal(high["action"], full["action"])
+    with pytest.raises(SystemExit):
+        teleop.parse_args(["--cameras", "cam_high"])  # the robot records the cameras its configuration names
+    assert "--cameras picks the sim's cameras" in capsys.readouterr().err
