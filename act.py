@@ -77,9 +77,11 @@ PRESETS: dict[str, ACTConfig] = {
     # group norm (as Diffusion Policy trains its encoders from scratch) is used instead.
     "cpu": ACTConfig(hidden_dim=256, dim_feedforward=1024, enc_layers=2, dec_layers=4, nheads=8,
                      backbone_norm="group_norm", lr=1e-4, lr_backbone=1e-4, batch_size=8),
-    # tests: every part present, each as small as it goes; no dropout, which only slows a 32-wide model down
+    # tests: every part present, each as small as it goes; no dropout, which only slows a 32-wide model down.
+    # Group norm here too: trained from random weights without it, the backbone's output grows until its
+    # token drowns the qpos token in the encoder's layer norm, and the policy ignores its inputs.
     "tiny": ACTConfig(hidden_dim=32, dim_feedforward=64, enc_layers=1, dec_layers=1, nheads=2, chunk_size=10,
-                      dropout=0.0, lr=3e-3, lr_backbone=1e-4, batch_size=4),
+                      dropout=0.0, backbone_norm="group_norm", lr=3e-3, lr_backbone=1e-4, batch_size=4),
 }
 
 

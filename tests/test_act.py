@@ -150,7 +150,7 @@ def randomized_resnet_file(path, seed: int = 1) -> dict:
 def test_load_backbone_reads_a_torchvision_file(tmp_path):
     path = tmp_path / "resnet18.pth"
     state = randomized_resnet_file(path)
-    model = ACT(make_config("tiny", n_cameras=2))
+    model = ACT(make_config("tiny", n_cameras=2, backbone_norm="frozen_bn"))
     model.load_backbone(str(path))
     for backbone in model.backbones:
         loaded = backbone.state_dict()
@@ -160,7 +160,7 @@ def test_load_backbone_reads_a_torchvision_file(tmp_path):
 
 def test_load_backbone_refuses_bad_files(tmp_path):
     state = randomized_resnet_file(tmp_path / "good.pth")
-    model = ACT(make_config("tiny", n_cameras=1))
+    model = ACT(make_config("tiny", n_cameras=1, backbone_norm="frozen_bn"))
     cases = {
         "missing.pth": ({k: v for k, v in state.items() if k != "layer4.1.bn2.bias"}, "layer4.1.bn2.bias"),
         "shape.pth": (dict(state, **{"conv1.weight": torch.zeros(64, 3, 3, 3)}), "conv1.weight"),
