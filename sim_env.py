@@ -775,6 +775,25 @@ def drive_to(env: SimEnv, hands: Hands, goal: tuple[float, float, float], v_max:
     yield from hands.settle()
 
 
+# How far off its goal a mobile expert parks the base, at most (m along the goal's heading, m to its left, rad),
+# drawn per scene. A policy never parks exactly where the expert would. Demonstrations that all stop square
+# never show the arms reaching for an object seen from an imperfect stop, and a policy trained on them reaches
+# where the object would be from a square stop: what open_drawer's policies did, one hand beside its handle.
+PARK_ERROR = (0.02, 0.04, 0.06)
+
+
+def park_error(rng: np.random.Generator) -> np.ndarray:
+    """This scene's parking error, uniform within PARK_ERROR; drawn last in a build, so the scene is unchanged."""
+    return rng.uniform(-1.0, 1.0, 3) * PARK_ERROR
+
+
+def _parked(goal: tuple[float, float, float], error: np.ndarray) -> tuple[float, float, float]:
+    x, y, yaw = goal
+    along, left, turn = error
+    return (x + along * math.cos(yaw) - left * math.sin(yaw), y + along * math.sin(yaw) + left * math.cos(yaw),
+            yaw + turn)
+
+
 def _turn_to(env: SimEnv, hands: Hands, yaw_goal: float, tol: float, w_max: float):
     for _ in range(200):
         err = _wrap(yaw_goal - env.base_pose()[2])
@@ -976,7 +995,7 @@ class MobileHandover(Task):
     name = "mobile_handover"
     layout = "mobile"
     stages = ("navigate", "grasp", "handover", "place")
-    episode_len = 800
+    episode_len = 900   # the slowest parks take the expert about 800 steps
     description = ("drive to a table at a random pose; the right arm picks the cube up and hands it to the left "
                    "arm, which sets it down on the green pad")
 
@@ -996,6 +1015,7 @@ class MobileHandover(Task):
         pw = (self.T_table @ [*self.pad_xy, 0, 1])[:3]
         self.pad = env.add_box([0.04, 0.04, 0.0015], [pw[0], pw[1], h + 0.0015], tyaw, color=(0.1, 0.7, 0.2, 1))
         pb.setCollisionFilterGroupMask(self.pad, -1, 0, 0, physicsClientId=env.client)  # a mark, not an obstacle
+        self.park_error = park_error(rng)
 
     def _cube_in(self, env: SimEnv, T: np.ndarray) -> np.ndarray:
         """The cube's position in the frame T."""
@@ -1020,7 +1040,7 @@ class MobileHandover(Task):
         T_cube_on_table = pose_matrix(cube0, self.T_table[:3, :3])
         # stop with the cube in front of the right arm, slightly inside it
         goal = _base_goal(T_cube_on_table, (0.50, -0.24))
-        yield from drive_to(env, hands, goal)
+        yield from drive_to(env, hands, _parked(goal, self.park_error))
         pos, R = env.object_pose(self.cube)
         yaw = (_yaw_of(R) + math.pi / 4) % (math.pi / 2) - math.pi / 4
         grasp_z = 0.031 - self.half
@@ -1104,6 +1124,7 @@ class OpenDrawer(Task):
         pb.setJointMotorControl2(self.cabinet, 0, pb.VELOCITY_CONTROL, targetVelocity=0, force=self.friction,
                                  physicsClientId=c)
         self.T_cab = _planar(cx, cy, cyaw)
+        self.park_error = park_error(rng)
 
     def opening(self, env) -> float:
         return pb.getJointState(self.cabinet, 0, physicsClientId=env.client)[0]
@@ -1132,7 +1153,7 @@ class OpenDrawer(Task):
     def expert(self, env):
         hands = Hands(env)
         front = self.T_cab @ pose_matrix([self.DEPTH / 2, 0, 0], rot_z(math.pi))  # facing into the cabinet
-        yield from drive_to(env, hands, _base_goal(front, (0.62, 0.0)))
+        yield from drive_to(env, hands, _parked(_base_goal(front, (0.62, 0.0)), self.park_error))
         Rb = env.link_pose("base_link")[:3, :3]
         down = grasp_frame([0, 0, -1], Rb @ [1, 0, 0])  # fingers close front-to-back around the bar
         pre = {s: pose_matrix(self.handle(env, s) + [0, 0, 0.1], down) for s in ("left", "right")}

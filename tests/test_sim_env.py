@@ -41,6 +41,43 @@ def test_expert_succeeds_and_stages_advance_in_order(task):
         env.close()
 
 
+def parked_pose(env: SimEnv) -> np.ndarray:
+    """The base pose (x, y, yaw) when the expert's arms first move: where it parked."""
+    first = env.expert()
+    env.step(first)
+    for _ in range(env.episode_len):
+        action = env.expert()
+        if not np.allclose(action[:14], first[:14]):
+            return np.array(env.base_pose())
+        env.step(action)
+    raise AssertionError("the expert's arms never moved")
+
+
+@pytest.mark.parametrize("task", [name for name, t in TASKS.items() if t.layout == "mobile"])
+def test_mobile_experts_park_off_square_by_the_scenes_error(task):
+    """Demonstrations must show the arms working from imperfect stops, as a policy's stops are."""
+    env = SimEnv(task, cameras=())
+    try:
+        errors = []
+        for seed in (0, 1, 2):
+            env.reset(seed=seed)
+            error = env.task.park_error
+            assert np.all(np.abs(error) <= sim_env.PARK_ERROR)
+            errors.append(error)
+            off = parked_pose(env)
+            env.reset(seed=seed)
+            env.task.park_error = np.zeros(3)
+            square = parked_pose(env)
+            c, s = np.cos(square[2]), np.sin(square[2])
+            dx, dy = off[:2] - square[:2]
+            measured = [c * dx + s * dy, -s * dx + c * dy, off[2] - square[2]]  # in the square stop's frame
+            # the base controller stops within about 1 cm and 0.02 rad of any goal it is given
+            assert np.all(np.abs(np.subtract(measured, error)) <= (0.01, 0.01, 0.02)), (task, seed, measured, error)
+        assert np.all(np.abs(errors).max(axis=0)[1:] > (0.02, 0.04)), "these seeds' errors are too small to tell"
+    finally:
+        env.close()
+
+
 def test_a_later_stage_cannot_be_skipped_to():
     env = SimEnv("transfer_cube", cameras=())
     try:
