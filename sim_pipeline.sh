@@ -11,14 +11,15 @@ cd "$(dirname "$0")"
 PY=${PYTHON:-python}
 TASK=${TASK:-open_drawer}            # the task the policy learns (a mobile one for co-training)
 STATIC_TASK=${STATIC_TASK-transfer_cube}  # static task to co-train with; empty: no static data
-EPISODES=${EPISODES:-20}             # demonstrations of TASK (scene seeds 0..)
-STATIC_EPISODES=${STATIC_EPISODES:-10}
+EPISODES=${EPISODES:-30}             # demonstrations of TASK (scene seeds 0..)
+STATIC_EPISODES=${STATIC_EPISODES:-20}
 SIZE=${SIZE:-"60 80"}                # camera resolution: rendering and the backbone dominate the cost
-CAMERAS=${CAMERAS:-"cam_high cam_left_wrist cam_right_wrist"}  # cameras recorded and seen by the policy
-STEPS=${STEPS:-1500}                 # training steps
+CAMERAS=${CAMERAS:-cam_high}        # cameras recorded and seen by the policy, e.g. "cam_high cam_left_wrist cam_right_wrist"
+STEPS=${STEPS:-3000}                 # training steps
+LR_SCHEDULE=${LR_SCHEDULE:-cosine}   # constant or cosine (warm-up, then decay to zero by the last step)
 STATIC_PROB=${STATIC_PROB:-0.5}      # 0 turns co-training off
 SEED=${SEED:-0}                      # training seed (weights, split, samples)
-TRIALS=${TRIALS:-10}                 # evaluation trials, on scene seeds no demonstration used
+TRIALS=${TRIALS:-20}                 # evaluation trials, on scene seeds no demonstration used
 TRAIN_ARGS=${TRAIN_ARGS:-}           # more cotrain.py flags
 EVAL_ARGS=${EVAL_ARGS:-}             # more evaluate.py flags
 OUT=${OUT:-runs/sim_pipeline}        # everything this script makes goes here, anew each run
@@ -41,7 +42,7 @@ t1=$(date +%s)
 # shellcheck disable=SC2086
 $PY cotrain.py --mobile "$OUT/data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone --bf16 \
     --cameras $CAMERAS \
-    --steps "$STEPS" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
+    --steps "$STEPS" --lr-schedule "$LR_SCHEDULE" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
 t2=$(date +%s)
 # shellcheck disable=SC2086
 $PY evaluate.py --ckpt "$OUT/act/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" --out "$OUT/eval" $EVAL_ARGS
@@ -60,7 +61,7 @@ for line in open(sys.argv[1]):
         print(line, end="")' "$OUT/act/log.jsonl" > "$RESULTS/log.jsonl"
     {
         echo "# the command that made these results, from the repository root"
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
             printf '%s=%q ' "$v" "${!v}"
         done
         echo "bash sim_pipeline.sh"

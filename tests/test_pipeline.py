@@ -56,4 +56,7 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     command = (tmp_path / "res" / "command.sh").read_text()
     assert "TASK=transfer_cube" in command and "STEPS=4" in command and "CAMERAS=cam_high" in command
     assert command.rstrip().endswith("sim_pipeline.sh")
+    assert "LR_SCHEDULE=cosine" in command  # the default schedule, recorded though the caller did not set it
+    log = [json.loads(line) for line in (tmp_path / "res" / "log.jsonl").read_text().splitlines()]
+    assert log[0]["lr"] < log[-1]["lr"], "the first steps of the cosine schedule are its warm-up"
     assert set(json.loads((tmp_path / "res" / "times.json").read_text())) == {"collect_s", "train_s", "evaluate_s"}
