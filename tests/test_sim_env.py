@@ -70,7 +70,8 @@ def test_mobile_experts_park_off_square_by_the_scenes_error(task):
             square = parked_pose(env)
             c, s = np.cos(square[2]), np.sin(square[2])
             dx, dy = off[:2] - square[:2]
-            measured = [c * dx + s * dy, -s * dx + c * dy, off[2] - square[2]]  # in the square stop's frame
+            # in the square stop's frame
+            measured = [c * dx + s * dy, -s * dx + c * dy, sim_env._wrap(off[2] - square[2])]
             # the base controller stops within about 1 cm and 0.02 rad of any goal it is given
             assert np.all(np.abs(np.subtract(measured, error)) <= (0.01, 0.01, 0.02)), (task, seed, measured, error)
         assert np.all(np.abs(errors).max(axis=0)[1:] > (0.02, 0.04)), "these seeds' errors are too small to tell"
