@@ -60,6 +60,8 @@ class Config:
     base_delay: int | None = None           # d: base actions are taken d steps ahead in the chunk; None: the
                                             # sim's measured lag for mobile tasks (0 for static), 13 on the robot
     seed: int = 100000                      # first scene seed; seeds of training episodes are skipped
+    training_seeds: bool = False            # diagnosis: roll out in the scenes the policy was trained on instead
+                                            # (their fit, not generalization; never a result to claim)
     max_steps: int | None = None            # steps per trial; None means the task's episode_len
     videos: int = 2                         # mp4s of the first N trials
     out: str | None = None                  # output folder; None: <ckpt folder>/eval_<task> or runs/replay_<task>
@@ -407,7 +409,12 @@ def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, max_steps
 def evaluate_policy(policy: Policy, cfg: Config) -> dict:
     """Roll the policy out for cfg.trials trials in sim; writes results and videos to cfg.out_dir, returns results."""
     executor = make_executor(policy, cfg)
-    seeds = trial_seeds(cfg.seed, cfg.trials, set(policy.data_seeds))
+    if cfg.training_seeds:
+        seeds = sorted(policy.data_seeds)[:cfg.trials]
+        if not seeds:
+            raise ConfigError(f"{cfg.ckpt}: the checkpoint names no training scene seeds (--training-seeds)")
+    else:
+        seeds = trial_seeds(cfg.seed, cfg.trials, set(policy.data_seeds))
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
     env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names))
     try:
@@ -421,9 +428,9 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
         stage_names = env.task.stages
     finally:
         env.close()
-    skipped = sorted(s for s in policy.data_seeds if seeds[0] <= s <= seeds[-1])
+    skipped = [] if cfg.training_seeds else sorted(s for s in policy.data_seeds if seeds[0] <= s <= seeds[-1])
     results = {"mode": "policy", **_policy_info(cfg, policy, executor, max_steps),
-               "seeds": seeds, "skipped_training_seeds": skipped}
+               "seeds": seeds, "skipped_training_seeds": skipped, "training_seeds": cfg.training_seeds}
     return _finish(results, records, stage_names, timing, cfg.out_dir)
 
 
@@ -499,6 +506,8 @@ def report(results: dict) -> str:
                 f"trained on {p['task'] or 'an unnamed task'}); "
                 f"{_count(n, 'trial')} on scene seeds {seeds[0]}..{seeds[-1]}"
                 + (f" ({len(skipped)} used in training, skipped)" if skipped else "")
+                + (", **the scenes of its own training episodes** (a diagnosis of fit, not a result on unseen "
+                   "scenes)" if results.get("training_seeds") else "")
                 + f"; chunk size {x['chunk_size']}, "
                 + (f"temporal ensembling (m = {x['ensemble_m']})" if x["temporal_ensemble"]
                    else f"query every {x['query_every']} steps")
@@ -571,6 +580,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                         "robot)")
     p.add_argument("--seed", type=int, default=d.seed, help="first scene seed; training seeds are skipped "
                                                             "(default: %(default)s)")
+    p.add_argument("--training-seeds", action="store_true",
+                   help="diagnosis: roll out in the scenes of the policy's own training episodes instead of "
+                        "unseen ones, to tell a poor fit from poor generalization")
     p.add_argument("--max-steps", type=int, default=d.max_steps, metavar="T",
                    help="steps per trial (default: the task's episode length)")
     p.add_argument("--videos", type=int, default=d.videos, metavar="N",
@@ -593,6 +605,8 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     if args.robot and not args.ckpt:
         p.error("--robot evaluates a policy: give --ckpt FILE (to replay an episode on the robot: "
                 "python teleop.py --replay FILE)")
+    if args.robot and args.training_seeds:
+        p.error("--training-seeds names sim scenes; on the robot there are none")
     for name, low in (("trials", 1), ("max_steps", 1), ("videos", 0), ("warmup", 0), ("base_delay", 0)):
         value = getattr(args, name)
         if value is not None and value < low:

@@ -1,6 +1,7 @@
 """Tests for evaluate.py: chunk execution on hand-computed examples, the paper's success table, rollouts with a
 fake policy, open-loop replay of a teleop recording, and the CLI's errors."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from evaluate import (
     evaluate_policy,
     markdown_table,
     replay_noise_seeds,
+    report,
     success_table,
     wilson_interval,
 )
@@ -235,6 +237,16 @@ def policy(monkeypatch):
 
     monkeypatch.setattr(evaluate, "SimEnv", make_env)
     return fake
+
+
+def test_training_seeds_diagnosis_rolls_out_in_the_training_scenes_and_says_so(policy, tmp_path):
+    cfg = Config(sim=True, task="transfer_cube", trials=5, query_every=1, videos=0, max_steps=5, out=str(tmp_path))
+    results = evaluate_policy(policy, dataclasses.replace(cfg, training_seeds=True))
+    assert results["seeds"] == [100000, 100002] == [r["seed"] for r in results["trials"]]  # all it has, not 5
+    assert results["training_seeds"] and results["skipped_training_seeds"] == []
+    assert "own training episodes" in report(results)
+    unseen = evaluate_policy(policy, cfg)
+    assert not set(unseen["seeds"]) & policy.data_seeds and "own training" not in report(unseen)
 
 
 def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
