@@ -23,31 +23,57 @@ TRIALS=${TRIALS:-20}                 # evaluation trials, on scene seeds no demo
 TRAIN_ARGS=${TRAIN_ARGS:-}           # more cotrain.py flags
 EVAL_ARGS=${EVAL_ARGS:-}             # more evaluate.py flags
 OUT=${OUT:-runs/sim_pipeline}        # everything this script makes goes here, anew each run
+DATA=${DATA:-}                       # reuse the demonstrations of an earlier run (its OUT/data) instead of
+                                     # recording them: for training seeds or ablations on the same data
 RESULTS=${RESULTS:-}                 # if set: where the results are copied
 
+data_given=$DATA
+if [ -n "$DATA" ]; then
+    DATA=$(cd "$DATA" 2>/dev/null && pwd) || { echo "error: DATA=$data_given: no such folder" >&2; exit 2; }
+    out_abs=$(mkdir -p "$OUT" && cd "$OUT" && pwd)
+    case "$DATA/" in "$out_abs"/*)
+        echo "error: DATA=$data_given lies inside OUT=$OUT, which each run empties: give the new run another OUT" >&2
+        exit 2;;
+    esac
+    check() {  # folder, episodes expected: the results must say what they were trained on
+        local n
+        n=$(find "$DATA/$1" -maxdepth 1 -name '*.hdf5' 2>/dev/null | wc -l || true)
+        if [ "$n" -ne "$2" ]; then
+            echo "error: DATA=$data_given: expected $2 episodes in $1/, found $n" >&2
+            exit 2
+        fi
+    }
+    check "$TASK" "$EPISODES"
+    if [ -n "$STATIC_TASK" ]; then check static "$STATIC_EPISODES"; fi
+fi
 rm -rf "$OUT"
 mkdir -p "$OUT"
+data=${DATA:-$OUT/data}
 t0=$(date +%s)
-# shellcheck disable=SC2086
-$PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$OUT/data/$TASK" --image-size $SIZE \
-    --cameras $CAMERAS
-static=()
-if [ -n "$STATIC_TASK" ]; then
+if [ -z "$DATA" ]; then
     # shellcheck disable=SC2086
-    $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$OUT/data/static" \
-        --image-size $SIZE --cameras $CAMERAS
-    static=(--static "$OUT/data/static" --static-prob "$STATIC_PROB")
+    $PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$data/$TASK" --image-size $SIZE \
+        --cameras $CAMERAS
+    if [ -n "$STATIC_TASK" ]; then
+        # shellcheck disable=SC2086
+        $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$data/static" \
+            --image-size $SIZE --cameras $CAMERAS
+    fi
 fi
+static=()
+if [ -n "$STATIC_TASK" ]; then static=(--static "$data/static" --static-prob "$STATIC_PROB"); fi
 t1=$(date +%s)
 # shellcheck disable=SC2086
-$PY cotrain.py --mobile "$OUT/data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone --bf16 \
+$PY cotrain.py --mobile "$data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone --bf16 \
     --cameras $CAMERAS \
     --steps "$STEPS" --lr-schedule "$LR_SCHEDULE" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
 t2=$(date +%s)
 # shellcheck disable=SC2086
 $PY evaluate.py --ckpt "$OUT/act/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" --out "$OUT/eval" $EVAL_ARGS
 t3=$(date +%s)
-printf '{"collect_s": %d, "train_s": %d, "evaluate_s": %d}\n' $((t1 - t0)) $((t2 - t1)) $((t3 - t2)) > "$OUT/times.json"
+collect_s=$((t1 - t0))
+if [ -n "$DATA" ]; then collect_s=null; fi   # nothing was recorded: no collection time to report
+printf '{"collect_s": %s, "train_s": %d, "evaluate_s": %d}\n' "$collect_s" $((t2 - t1)) $((t3 - t2)) > "$OUT/times.json"
 echo "collect $(((t1 - t0) / 60)) min, train $(((t2 - t1) / 60)) min, evaluate $(((t3 - t2) / 60)) min"
 
 if [ -n "$RESULTS" ]; then
@@ -61,6 +87,9 @@ for line in open(sys.argv[1]):
         print(line, end="")' "$OUT/act/log.jsonl" > "$RESULTS/log.jsonl"
     {
         echo "# the command that made these results, from the repository root"
+        if [ -n "$DATA" ]; then
+            echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
+        fi
         for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
             printf '%s=%q ' "$v" "${!v}"
         done

@@ -60,3 +60,23 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     log = [json.loads(line) for line in (tmp_path / "res" / "log.jsonl").read_text().splitlines()]
     assert log[0]["lr"] < log[-1]["lr"], "the first steps of the cosine schedule are its warm-up"
     assert set(json.loads((tmp_path / "res" / "times.json").read_text())) == {"collect_s", "train_s", "evaluate_s"}
+
+    # DATA: a second training on the first run's demonstrations records nothing and says where they came from
+    again = {**env, "DATA": str(tmp_path / "run" / "data"), "SEED": "1", "OUT": str(tmp_path / "run2"),
+             "RESULTS": str(tmp_path / "res2")}
+    res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=again, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
+    assert not (tmp_path / "run2" / "data").exists() and (tmp_path / "run2" / "act" / "policy_last.ckpt").exists()
+    assert json.loads((tmp_path / "res2" / "times.json").read_text())["collect_s"] is None
+    command = (tmp_path / "res2" / "command.sh").read_text()
+    assert "reused from DATA=" in command and "SEED=1" in command
+    # ... and refuses data that is not what EPISODES says, before anything is trained or removed
+    res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env={**again, "EPISODES": "3"},
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "expected 3 episodes in transfer_cube/, found 2" in res.stderr
+    assert (tmp_path / "run2" / "act" / "policy_last.ckpt").exists()
+    # ... and a new run whose OUT would empty the folder it reads from
+    res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env={**again, "OUT": str(tmp_path / "run")},
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "lies inside OUT" in res.stderr
+    assert (tmp_path / "run" / "data" / "transfer_cube" / "episode_0.hdf5").exists()
