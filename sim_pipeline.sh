@@ -7,6 +7,8 @@
 # With RESULTS=DIR the evaluation's results.md/json, the training log and curve, the phase times and this
 # command are copied to DIR (the results/ folder the README cites); datasets and checkpoints stay in OUT.
 set -euo pipefail
+# one block, so bash has read all of it before it runs any: editing this file mid-run cannot break the run
+{
 cd "$(dirname "$0")"
 PY=${PYTHON:-python}
 TASK=${TASK:-open_drawer}            # the task the policy learns (a mobile one for co-training)
@@ -97,3 +99,5 @@ for line in open(sys.argv[1]):
     } > "$RESULTS/command.sh"
     echo "results copied to $RESULTS"
 fi
+exit
+}
