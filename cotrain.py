@@ -62,7 +62,7 @@ class TrainConfig:
     cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
     augment: bool = False           # random crop, small rotation and colour jitter, shared by all cameras
     qpos_noise: float = 0.0         # std of Gaussian noise on the training qpos input (rad; grippers 0..1)
-    train_ratio: float = 0.9        # share of mobile episodes used for training; the rest validate
+    train_ratio: float = 0.9        # share of mobile episodes used for training; the rest validate (1: none)
     val_every: int = 200            # steps between validations (and checkpoints)
     val_batches: int = 8            # batches per validation
     backbone_weights: str | None = None  # local torchvision-format resnet18 state dict to start from
@@ -255,9 +255,12 @@ class StepSampler(Sampler):
 
 
 def split_episodes(n: int, train_ratio: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A seeded split of the mobile episodes; at least one validates when there are two or more."""
+    """A seeded split of the mobile episodes. Below a ratio of 1, at least one validates when there are two or
+    more; at 1 every episode trains, and there is no validation."""
+    if not 0 < train_ratio <= 1:
+        raise ValueError(f"--train-ratio must be in (0, 1], got {train_ratio}")
     order = np.random.default_rng(seed).permutation(n)
-    n_val = 0 if n < 2 else min(n - 1, max(1, round((1 - train_ratio) * n)))
+    n_val = 0 if n < 2 or train_ratio == 1 else min(n - 1, max(1, round((1 - train_ratio) * n)))
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 
 
@@ -434,6 +437,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         optimizer.load_state_dict(resume["optimizer"])
         step, best = int(resume["step"]), float(resume["best_val"])
         torch.set_rng_state(resume["rng"])
+        if device.type == "cuda" and "cuda_rng" in resume:  # dropout on a GPU draws from the GPU's generator
+            torch.cuda.set_rng_state(resume["cuda_rng"], device)
         stats = {k: v.numpy() for k, v in resume["stats"].items()}
         if (out / "log.jsonl").exists():
             log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if line.strip()]
@@ -478,6 +483,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             "data_seeds": sorted({int(s) for s in mobile.seeds if s is not None}),
             "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
             "step": step, "best_val": best, "optimizer": optimizer.state_dict(), "rng": torch.get_rng_state(),
+            **({"cuda_rng": torch.cuda.get_rng_state(device)} if device.type == "cuda" else {}),
         })
 
     if master:
@@ -601,8 +607,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     if "RANK" not in os.environ or os.environ["RANK"] == "0":
-        print(f"done: step {summary['step']}, best validation loss {summary['best_val']:.4f}, "
-              f"checkpoints in {summary['out']}")
+        best = (f"best validation loss {summary['best_val']:.4f}" if math.isfinite(summary["best_val"])
+                else "no validation episodes")
+        print(f"done: step {summary['step']}, {best}, checkpoints in {summary['out']}")
     return 0
 
 

@@ -113,6 +113,11 @@ def test_split_is_on_mobile_episodes_only():
     train_eps, val_eps = cotrain.split_episodes(10, 0.9, seed=0)
     assert len(val_eps) == 1 and len(train_eps) == 9 and not set(train_eps) & set(val_eps)
     assert cotrain.split_episodes(1, 0.9, 0)[1].size == 0
+    train_eps, val_eps = cotrain.split_episodes(10, 1.0, seed=0)  # all of them train: none held out
+    assert len(train_eps) == 10 and val_eps.size == 0
+    assert len(cotrain.split_episodes(10, 0.99, seed=0)[1]) == 1  # below 1, still one to validate on
+    with pytest.raises(ValueError, match="train-ratio"):
+        cotrain.split_episodes(10, 0.0, seed=0)
 
 
 def test_checkpoint_round_trip_weights_only(data, tmp_path):
