@@ -723,6 +723,7 @@ class TracerBase:
         except (can.CanError, OSError) as e:
             raise TracerError(f"cannot open the CAN interface ({e})", channel) from e
         self.state = TracerState()
+        self._commanding = False  # set by enable(): the base is to be driven, not just listened to
         self._velocity, self._odometry = (0.0, 0.0), (0.0, 0.0)
         self.stamps = {SYSTEM_STATE: 0.0, MOTION_STATE: 0.0, ODOMETRY: 0.0}  # frame ID -> time.monotonic() received
         self._last_feedback = self._last_command = time.monotonic()
@@ -740,9 +741,25 @@ class TracerBase:
         except can.CanError as e:
             raise TracerError(f"send of 0x{arbitration_id:03X} failed ({e})", self.channel) from e
 
-    def enable(self) -> None:
-        """Select CAN command mode (the RC, when on, still has priority)."""
+    def enable(self, timeout: float = 0.5) -> None:
+        """Select CAN command mode and wait until the base reports it. With the remote control on, the remote
+        has priority and the base ignores every command, so a replay or evaluation must not start."""
+        self._commanding = True  # from now on check() also insists on CAN command mode
+        sent = time.monotonic()
         self._send(CONTROL_MODE, bytes([CAN_COMMAND_MODE]))
+        while time.monotonic() - sent < timeout:
+            if self.state.stamp > sent and self.state.control_mode == CAN_COMMAND_MODE:
+                return
+            time.sleep(0.005)
+        if self.state.stamp <= sent:
+            raise TracerError(f"no system state (0x211) within {timeout:.1f} s of selecting CAN command mode",
+                              self.channel)
+        raise TracerError(self._mode_problem(), self.channel)
+
+    def _mode_problem(self) -> str:
+        m = self.state.control_mode
+        return (f"control mode is {CONTROL_MODES.get(m, 'unknown')} ({m}), not CAN command mode, so the base "
+                "ignores commands: switch the remote control off (or its SWB switch to the top) and start again")
 
     def clear_faults(self) -> None:
         """0x441 with B0 = 0: clear all motor faults."""
@@ -766,7 +783,8 @@ class TracerBase:
         return self._odometry
 
     def check(self) -> None:
-        """Raise TracerError on E-stop, an exception state, an error code, or 0.5 s without feedback."""
+        """Raise TracerError on E-stop, an exception state, an error code, 0.5 s without feedback, or (once
+        enabled) any control mode but CAN command mode, as when someone switches the remote control on."""
         silence = time.monotonic() - self._last_feedback
         if silence > FEEDBACK_TIMEOUT:
             raise TracerError(f"no feedback for {silence:.2f} s", self.channel)
@@ -775,6 +793,8 @@ class TracerBase:
             raise TracerError(f"vehicle state {VEHICLE_STATES.get(s.vehicle_state, s.vehicle_state)}", self.channel)
         if s.error_code:
             raise TracerError(f"error 0x{s.error_code:04X} ({describe_tracer_error(s.error_code)})", self.channel)
+        if self._commanding and s.control_mode != CAN_COMMAND_MODE:
+            raise TracerError(self._mode_problem(), self.channel)
 
     def _read_loop(self) -> None:
         while not self._stop.is_set():

@@ -235,9 +235,10 @@ class EmulatedServoChain:
 
 
 class EmulatedTracer:
-    """An AgileX Tracer on a python-can virtual bus: obeys 0x421/0x111/0x441, integrates the commanded velocity
-    into a planar pose and wheel odometry, stops after 500 ms without a command, and publishes 0x211, 0x221 and
-    0x311 every 20 ms. `commands` lists every received (v, w) in m/s and rad/s."""
+    """An AgileX Tracer on a python-can virtual bus: obeys 0x421/0x111/0x441 (0x111 only in CAN command mode,
+    never while its remote control is on), integrates the commanded velocity into a planar pose and wheel
+    odometry, stops after 500 ms without a command, and publishes 0x211, 0x221 and 0x311 every 20 ms.
+    `commands` lists every received (v, w) in m/s and rad/s."""
 
     TRACK = 0.5  # m between the wheels
     PERIOD = 0.02
@@ -255,7 +256,7 @@ class EmulatedTracer:
         self.pushed = (0.0, 0.0)  # what the operator's hands do to the base when it is not driven
         self.battery = 25.0
         self.fault_clears = 0
-        self._estop, self._error, self._silent = False, 0, False
+        self._estop, self._error, self._silent, self._remote = False, 0, False, False
         self._command_time = 0.0
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -274,6 +275,16 @@ class EmulatedTracer:
         """Stop (or resume) publishing feedback, as a base whose CAN cable came loose."""
         with self._lock:
             self._silent = silent
+
+    def remote(self, on: bool = True) -> None:
+        """Switch the RC transmitter on (or off): while on it has priority, the base reports RC mode (3) and
+        ignores CAN commands; off, it is in CAN command mode once 0x421 selected it, standby (0) before."""
+        with self._lock:
+            self._remote = on
+
+    @property
+    def mode(self) -> int:
+        return 3 if self._remote else 1 if self.can_mode else 0
 
     def push(self, v: float, w: float) -> None:
         """Backdrive the base: it moves at (v, w) while no fresh command drives it."""
@@ -295,7 +306,7 @@ class EmulatedTracer:
 
     def _step(self, dt: float) -> None:
         fresh = time.monotonic() - self._command_time < self.COMMAND_TIMEOUT
-        if self.can_mode and fresh and not self._estop and self.last_command is not None:
+        if self.mode == 1 and fresh and not self._estop and self.last_command is not None:
             self.velocity = self.last_command
         else:
             self.velocity = self.pushed
@@ -308,9 +319,9 @@ class EmulatedTracer:
 
     def _publish(self, count: int) -> None:
         v, w = self.velocity
-        state, mode = int(self._estop), int(self.can_mode)  # 1 = E-stop, 1 = CAN command mode
-        frames = {
-            robot.SYSTEM_STATE: struct.pack(">BBHHxB", state, mode, round(self.battery * 10), self._error, count % 256),
+        frames = {  # vehicle state 1 = E-stop; control mode 0 standby, 1 CAN, 3 RC
+            robot.SYSTEM_STATE: struct.pack(">BBHHxB", int(self._estop), self.mode, round(self.battery * 10),
+                                            self._error, count % 256),
             robot.MOTION_STATE: struct.pack(">hh4x", round(v * 1000), round(w * 1000)),
             robot.ODOMETRY: struct.pack(">ii", round(self.left * 1000), round(self.right * 1000)),
         }

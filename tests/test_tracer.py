@@ -54,6 +54,34 @@ def test_command_clamps_and_enable_selects_can_mode(rig):
         base.command(float("nan"), 0.0)
 
 
+def test_enable_refuses_a_base_the_remote_control_drives(rig):
+    emulator, base = rig
+    emulator.remote(True)
+    with pytest.raises(robot.TracerError, match=f"{emulator.channel}.*control mode is RC \\(3\\).*remote control"):
+        base.enable(timeout=0.2)
+    base.command(0.5, 0.0)  # what a run that started anyway would send: the base ignores it
+    time.sleep(0.1)
+    assert emulator.velocity == (0.0, 0.0) and emulator.x == 0.0
+
+
+def test_check_stops_a_run_when_the_remote_control_takes_over(rig):
+    emulator, base = rig
+    base.enable()
+    base.check()
+    emulator.remote(True)
+    assert wait_for(lambda: base.state.control_mode == 3)
+    with pytest.raises(robot.TracerError, match="control mode is RC"):
+        base.check()
+
+
+def test_a_base_only_listened_to_may_be_in_any_mode(rig):
+    """Teleoperation backdrives the base and never enables it: standby or RC is no fault there."""
+    emulator, base = rig
+    emulator.remote(True)
+    assert wait_for(lambda: base.state.control_mode == 3)
+    base.check()
+
+
 def test_velocity_and_odometry_follow_commands(rig):
     emulator, base = rig
     base.enable()
