@@ -316,10 +316,14 @@ class ACT(nn.Module):
         """(B, n_cams, 3, H, W) in [0, 1] -> tokens (B, h * n_cams * w, hidden) and their positions."""
         B, n = images.shape[:2]
         x = (images - self.pixel_mean) / self.pixel_std
+        # images in the layout of the backbone's weights (channels_last after model.to(memory_format=...))
+        layout = (torch.channels_last if self.backbones[0].conv1.weight.is_contiguous(memory_format=torch.channels_last)
+                  else torch.contiguous_format)
         if len(self.backbones) == 1:  # one batched pass over all cameras
-            features = self.backbones[0](x.flatten(0, 1)).unflatten(0, (B, n))
+            features = self.backbones[0](x.flatten(0, 1).contiguous(memory_format=layout)).unflatten(0, (B, n))
         else:
-            features = torch.stack([backbone(x[:, i]) for i, backbone in enumerate(self.backbones)], dim=1)
+            features = torch.stack([backbone(x[:, i].contiguous(memory_format=layout))
+                                    for i, backbone in enumerate(self.backbones)], dim=1)
         features = features.permute(0, 2, 3, 1, 4).flatten(3)  # cameras side by side: (B, 512, h, n * w)
         features = self.input_proj(features)
         h, w = features.shape[-2:]

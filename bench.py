@@ -9,6 +9,8 @@ runs in a fresh process so that its peak memory is its own.
     python bench.py --only data --data data/mobile_handover --workers 0 2
     python bench.py --only teleop --teleop-steps 500   # the 50 Hz recording loop against an emulated robot
     python bench.py --only robot-loop --policy-latency 0.082 0.577   # evaluate.py --robot with a slow policy
+    python bench.py --only reference     # the paper's shapes beside the reference code's figures (issue 10)
+    python bench.py --only reference --precision fp32 --allocator default --layout contiguous   # one change off
 """
 
 from __future__ import annotations
@@ -27,7 +29,17 @@ import numpy as np
 import torch
 
 from act import ACT, make_config
-from cotrain import EpisodeSet, Mixture, Pool, StepSampler, norm_stats, pick_device
+from cotrain import (
+    PRECISIONS,
+    EpisodeSet,
+    Mixture,
+    Pool,
+    StepSampler,
+    keep_freed_memory,
+    norm_stats,
+    pick_device,
+    use_bf16,
+)
 from episodes import CAMERA_NAMES, EpisodeWriter
 
 
@@ -48,10 +60,13 @@ def sync(device) -> None:
         torch.cuda.synchronize()
 
 
-def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | None) -> dict:
+def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | None,
+                channels_last: bool = False) -> dict:
     """Median time of a full optimizer step (forward, L1 + KL, backward, AdamW) after a warm-up step."""
     cfg = make_config(preset, **({"batch_size": batch} if batch else {}))
     model = ACT(cfg).to(device).train()
+    if channels_last:
+        model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.param_groups(), fused=device.type in ("cpu", "cuda"))  # as cotrain.py
     data = fake_batch(cfg, cfg.batch_size, size, device)
     times = []
@@ -69,58 +84,67 @@ def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | 
     s = statistics.median(times)
     peak = torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else peak_rss_mb()
     return {"what": "train", "preset": preset, "image_size": list(size), "batch": cfg.batch_size, "bf16": bf16,
-            "s_per_step": s, "samples_per_s": cfg.batch_size / s, "peak_mb": peak,
+            "channels_last": channels_last, "s_per_step": s, "samples_per_s": cfg.batch_size / s, "peak_mb": peak,
             "params_m": sum(p.numel() for p in model.parameters()) / 1e6}
 
 
-@torch.no_grad()
-def bench_infer(preset: str, size, reps: int, device, bf16: bool) -> dict:
+@torch.inference_mode()
+def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last: bool = False) -> dict:
     """Latency of one query at batch 1 (the robot's case), median over reps after warm-up."""
     cfg = make_config(preset)
     model = ACT(cfg).to(device).eval()
+    if channels_last:
+        model.to(memory_format=torch.channels_last)
     data = fake_batch(cfg, 1, size, device)
+    if bf16:  # weights cast once, as cotrain.LoadedPolicy does: autocast would cast them again every query
+        model.to(torch.bfloat16)
+        data = {k: v.to(torch.bfloat16) if v.is_floating_point() else v for k, v in data.items()}
     times = []
     for i in range(reps + 3):
         sync(device)
         t0 = time.perf_counter()
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            model.predict(data["images"], data["qpos"])
+        model.predict(data["images"], data["qpos"])
         sync(device)
         if i >= 3:
             times.append(time.perf_counter() - t0)
-    return {"what": "infer", "preset": preset, "image_size": list(size), "bf16": bf16,
+    return {"what": "infer", "preset": preset, "image_size": list(size), "bf16": bf16, "channels_last": channels_last,
             "ms_per_query": 1000 * statistics.median(times), "p95_ms": 1000 * float(np.percentile(times, 95))}
 
 
-def synthetic_episodes(folder: Path, n: int = 4, T: int = 200, size=(120, 160)) -> Path:
+def synthetic_episodes(folder: Path, n: int = 4, T: int = 200, size=(120, 160), base: bool = True) -> Path:
     """Episodes with textured frames, so JPEG decoding costs what it costs on rendered images."""
     rng = np.random.default_rng(0)
-    base = rng.integers(0, 255, (size[0] // 8, size[1] // 8, 3), dtype=np.uint8)
+    tile = np.gcd(np.gcd(*size), 8)
+    pattern = rng.integers(0, 255, (size[0] // tile, size[1] // tile, 3), dtype=np.uint8)
     for _ in range(n):
         with EpisodeWriter(folder, CAMERA_NAMES) as w:
             for t in range(T):
-                img = np.kron(np.roll(base, t, axis=1), np.ones((8, 8, 1), np.uint8))
+                img = np.kron(np.roll(pattern, t, axis=1), np.ones((tile, tile, 1), np.uint8))
                 obs = {"qpos": rng.normal(size=14).astype(np.float32), "qvel": np.zeros(14, np.float32),
                        "effort": np.zeros(14, np.float32), "images": {c: img for c in CAMERA_NAMES}}
-                w.add(obs, rng.normal(size=16))
+                w.add(obs, rng.normal(size=16) if base else np.r_[rng.normal(size=14), 0.0, 0.0])
     return folder
 
 
 def bench_data(folder: str | None, workers: int, batches: int, batch: int, size) -> dict:
-    """Samples per second of the co-training data pipeline alone (decode, resize, normalize, collate)."""
+    """Samples per second of the co-training data pipeline alone (decode, resize, normalize, collate): half the
+    samples from the mobile episodes, half from static ones (synthetic at `size` unless a folder is given)."""
     with tempfile.TemporaryDirectory() as tmp:
-        data = EpisodeSet([folder or synthetic_episodes(Path(tmp) / "eps")])
-        ds = Mixture(Pool(data, np.arange(len(data))), None, norm_stats(data), 45, size or
-                     data.images(0, 0)[0].shape[:2], seed=0, static_prob=0.0)
+        size = tuple(size or (120, 160))
+        mobile = EpisodeSet([folder or synthetic_episodes(Path(tmp) / "mobile", size=size)])
+        static = None if folder else EpisodeSet([synthetic_episodes(Path(tmp) / "static", size=size, base=False)])
+        ds = Mixture(Pool(mobile, np.arange(len(mobile))), static and Pool(static, np.arange(len(static))),
+                     norm_stats(mobile), 45, size, seed=0, static_prob=0.5 if static else 0.0)
         loader = torch.utils.data.DataLoader(ds, batch_size=batch, sampler=StepSampler(0, batches + 2, batch),
-                                             num_workers=workers)
+                                             num_workers=workers, prefetch_factor=4 if workers else None)
         it = iter(loader)
         next(it), next(it)  # workers started and warm
         t0 = time.perf_counter()
         for _ in range(batches):
             next(it)
         s = time.perf_counter() - t0
-    return {"what": "data", "workers": workers, "batch": batch, "samples_per_s": batches * batch / s}
+    return {"what": "data", "workers": workers, "batch": batch, "image_size": list(size),
+            "samples_per_s": batches * batch / s}
 
 
 def bench_teleop(size: tuple[int, int], steps: int, episodes: int, latency: float) -> dict:
@@ -200,13 +224,32 @@ def bench_robot_loop(latency: float, steps: int, background: bool) -> dict:
             "watchdog_gaps": int(np.sum(gaps > 0.1)), "max_gap_ms": 1e3 * float(gaps.max()), **loop}
 
 
+# The reference implementation (act-plus-plus) measured on this machine beside the project before the speed work:
+# the paper's ACT (hidden 512, ff 3200, 4/7 layers, one ResNet18 per camera, 3 cameras, chunk 45, fp32, 2
+# threads), the median of 3 alternating rounds; data loader rows are the middle of the range measured.
+# (figure, kind, image size, batch, reference value, unit, goal: how many times better the project should be)
+REFERENCE = [
+    ("train step, 240x320, batch 8", "train", (240, 320), 8, 4.21, "s/step", 3),
+    ("train step, 480x640, batch 2", "train", (480, 640), 2, 4.81, "s/step", 3),
+    ("inference, batch 1, 480x640", "infer", (480, 640), 1, 671.0, "ms", 3),
+    ("inference, batch 1, 240x320", "infer", (240, 320), 1, 189.0, "ms", 3),
+    ("data loader, co-training, 2 workers, 120x160, batch 8", "data", (120, 160), 8, 540.0, "samples/s", 2),
+    ("data loader, co-training, 2 workers, 480x640, batch 8", "data", (480, 640), 8, 107.0, "samples/s", 2),
+]
+
+
 def run_one(args) -> dict:
     device = pick_device(args.device)
     torch.set_num_threads(args.threads)
+    if args.allocator == "keep":  # as cotrain.py does at the start of training
+        keep_freed_memory()
+    bf16 = use_bf16(args.precision, device)
+    channels_last = args.layout == "channels_last"
     if args.one == "train":
-        return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, args.bf16, args.batch_size)
+        return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, bf16, args.batch_size,
+                           channels_last)
     if args.one == "infer":
-        return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, args.bf16)
+        return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, bf16, channels_last)
     if args.one == "teleop":
         return bench_teleop(tuple(args.image_size), args.teleop_steps, args.teleop_episodes, args.bus_latency[0])
     if args.one == "robot-loop":
@@ -215,12 +258,55 @@ def run_one(args) -> dict:
                       tuple(args.image_size) if args.image_size else None)
 
 
+def reference_jobs(args) -> list[list[str]]:
+    jobs = []
+    for _, kind, (h, w), batch, *_ in REFERENCE:
+        job = ["--one", kind, "--image-size", str(h), str(w)]
+        if kind == "train":
+            job += ["--presets", "paper", "--batch-size", str(batch), "--steps", str(args.steps)]
+        elif kind == "infer":
+            job += ["--presets", "paper", "--reps", str(args.reps)]
+        else:
+            job += ["--workers", "2", "--batches", str(args.batches), "--batch-size", str(batch)]
+        jobs.append(job)
+    return jobs
+
+
+def reference_table(results: list[dict | None]) -> str:
+    """The project beside the reference figures: ratio > 1 is the project faster."""
+    lines = ["| figure | reference | project | ratio | goal |", "|---|---|---|---|---|"]
+    for (figure, kind, _, _, ref, unit, goal), r in zip(REFERENCE, results, strict=True):
+        if r is None:
+            lines.append(f"| {figure} | {ref:g} {unit} | failed | | {goal}x |")
+            continue
+        value = {"train": r.get("s_per_step"), "infer": r.get("ms_per_query"), "data": r.get("samples_per_s")}[kind]
+        ratio = value / ref if kind == "data" else ref / value
+        shown = f"{value:.2f} {unit}" if kind == "train" else f"{value:.0f} {unit}"
+        lines.append(f"| {figure} | {ref:g} {unit} | {shown} | {ratio:.2f}x | {goal}x |")
+    return "\n".join(lines)
+
+
 KINDS = ["train", "infer", "data", "teleop", "robot-loop"]
+MODES = [*KINDS, "reference"]
+
+
+def flags(r: dict) -> str:
+    return ("bf16 " if r["bf16"] else "fp32 ") + ("channels_last " if r["channels_last"] else "")
+
+
+def child(job: list[str], common: list[str]) -> dict | None:
+    """One measurement in a fresh process, so that its peak memory and allocator state are its own."""
+    res = subprocess.run([sys.executable, __file__, *job, *common], capture_output=True, text=True)
+    if res.returncode:
+        print(f"failed: {' '.join(job)}\n{res.stderr[-1500:]}", file=sys.stderr)
+        return None
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--only", choices=KINDS, nargs="*", default=KINDS)
+    p.add_argument("--only", choices=MODES, nargs="*", default=KINDS,
+                   help="what to measure (reference: the paper's shapes beside the reference code's figures)")
     p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
     p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")
@@ -236,7 +322,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--teleop-episodes", type=int, default=3)
     p.add_argument("--bus-latency", type=float, nargs="+", default=[0.0, 0.001], metavar="S",
                    help="teleop: emulated USB latency per servo reply (plus 1 Mbps wire time when > 0)")
-    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--precision", default="auto", choices=PRECISIONS,
+                   help="train and infer: bf16 autocast or fp32; auto as cotrain.py (default: %(default)s)")
+    p.add_argument("--bf16", dest="precision", action="store_const", const="bf16", help="--precision bf16")
+    p.add_argument("--layout", default="channels_last", choices=["channels_last", "contiguous"],
+                   help="train and infer: the backbone's memory format (default: %(default)s, as cotrain.py)")
+    p.add_argument("--allocator", default="keep", choices=["keep", "default"],
+                   help="keep: glibc keeps freed memory, as cotrain.py sets it; default: glibc's own "
+                        "(default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object per measurement")
     p.add_argument("--policy-latency", type=float, nargs="+", default=[0.082, 0.577], metavar="S",
                    help="robot-loop: seconds a policy query takes (default: the cpu preset at 120x160 and 480x640)")
@@ -250,7 +343,8 @@ def main(argv: list[str] | None = None) -> int:
 
     jobs = []
     size = args.image_size or [120, 160]
-    common = ["--device", args.device, "--threads", str(args.threads)] + (["--bf16"] if args.bf16 else [])
+    common = ["--device", args.device, "--threads", str(args.threads), "--precision", args.precision,
+              "--layout", args.layout, "--allocator", args.allocator]
     if "train" in args.only:
         for preset in args.presets:
             jobs.append(["--one", "train", "--presets", preset, "--image-size", *map(str, size),
@@ -274,21 +368,27 @@ def main(argv: list[str] | None = None) -> int:
             for background in (False, True):
                 jobs.append(["--one", "robot-loop", "--policy-latency", str(latency), "--loop-steps",
                              str(args.loop_steps)] + (["--background"] if background else []))
+    if "reference" in args.only:
+        results = [child(job, common) for job in reference_jobs(args)]
+        for r in results:
+            if r is not None and args.json:
+                print(json.dumps(r))
+        print(f"precision {args.precision}, layout {args.layout}, allocator {args.allocator}, "
+              f"{args.threads} threads, {args.device}")
+        print(reference_table(results))
     for job in jobs:
-        res = subprocess.run([sys.executable, __file__, *job, *common], capture_output=True, text=True)
-        if res.returncode:
-            print(f"failed: {' '.join(job)}\n{res.stderr[-1500:]}", file=sys.stderr)
+        r = child(job, common)
+        if r is None:
             continue
-        r = json.loads(res.stdout.strip().splitlines()[-1])
         if args.json:
             print(json.dumps(r))
         elif r["what"] == "train":
             print(f"train  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch {r['batch']:<3} "
-                  f"{'bf16 ' if r['bf16'] else ''}{r['s_per_step']:.3f} s/step  {r['samples_per_s']:.1f} samples/s  "
+                  f"{flags(r)}{r['s_per_step']:.3f} s/step  {r['samples_per_s']:.1f} samples/s  "
                   f"peak {r['peak_mb']:.0f} MB  ({r['params_m']:.1f} M params)")
         elif r["what"] == "infer":
             print(f"infer  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch 1  "
-                  f"{'bf16 ' if r['bf16'] else ''}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
+                  f"{flags(r)}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
         elif r["what"] == "teleop":
             frames = ", ".join(f"{n} {f} frames {s} stale {d} dropped" for n, (f, s, d) in r["cameras"].items())
             print(f"teleop {r['image_size'][0]}x{r['image_size'][1]} cameras, bus latency {1e3 * r['latency']:g} ms, "

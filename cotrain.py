@@ -71,7 +71,8 @@ class TrainConfig:
     backbone_weights: str | None = None  # local torchvision-format resnet18 state dict to start from
     workers: int = 2                # data-loading worker processes (0: load in the training process)
     device: str = "auto"            # auto, cpu, cuda or mps
-    bf16: bool = False              # bfloat16 autocast for the forward pass
+    precision: str = "auto"         # bf16 (autocast of the forward pass) or fp32; auto: bf16 where the hardware
+                                    # computes it natively (a CUDA GPU with bf16, a CPU with AVX512-BF16 or AMX)
     seed: int = 0                   # seeds the split, the samples, the weights and dropout
     out: str = "runs/act"           # run folder: checkpoints, log.jsonl, curves.png
     resume: bool = False            # continue from <out>/policy_last.ckpt
@@ -336,13 +337,16 @@ class WithLoss(torch.nn.Module):
 class LoadedPolicy:
     """A trained policy ready to act: raw images and qpos in, an action chunk in real units out."""
 
-    def __init__(self, path: str | Path, device: str = "cpu"):
+    def __init__(self, path: str | Path, device: str = "cpu", precision: str = "fp32"):
         ckpt = read_checkpoint(path)
         self.path, self.kind, self.device = Path(path), ckpt["kind"], pick_device(device)
         try:
             self.model = build_policy(ckpt).to(self.device).eval()
         except (RuntimeError, TypeError, KeyError) as e:
             raise CheckpointError(f"{path}: weights do not fit the {self.kind} config ({e})") from None
+        # bf16: the weights cast once (autocast would cast them again at every query)
+        self.dtype = torch.bfloat16 if use_bf16(precision, self.device) else torch.float32
+        self.model.to(self.dtype)
         self.camera_names = tuple(ckpt["camera_names"])
         self.image_size = tuple(ckpt["image_size"])
         self.chunk_size = int(ckpt["config"]["chunk_size"])
@@ -351,20 +355,22 @@ class LoadedPolicy:
         self.step = int(ckpt.get("step", 0))
         self.stats = {k: v.numpy() for k, v in ckpt["stats"].items()}
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, images: dict[str, np.ndarray], qpos: np.ndarray) -> np.ndarray:
         s = self.stats
         frames = [images[cam] if images[cam].shape[:2] == self.image_size else
                   cv2.resize(images[cam], self.image_size[::-1], interpolation=cv2.INTER_AREA)
                   for cam in self.camera_names]
-        x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div_(255.0)[None].to(self.device)
-        q = torch.from_numpy(((qpos - s["qpos_mean"]) / s["qpos_std"]).astype(np.float32))[None].to(self.device)
+        x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div_(255.0)[None]
+        x = x.to(self.device, self.dtype)
+        q = torch.from_numpy(((qpos - s["qpos_mean"]) / s["qpos_std"]).astype(np.float32))[None]
+        q = q.to(self.device, self.dtype)
         chunk = self.model.predict(x, q)[0].float().cpu().numpy()
         return chunk * s["action_std"] + s["action_mean"]
 
 
-def load_policy(path: str | Path, device: str = "cpu") -> LoadedPolicy:
-    return LoadedPolicy(path, device)
+def load_policy(path: str | Path, device: str = "cpu", precision: str = "fp32") -> LoadedPolicy:
+    return LoadedPolicy(path, device, precision)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -404,20 +410,43 @@ def plot_curves(log: list[dict], out: Path) -> None:
     plt.close(fig)
 
 
+PRECISIONS = ("auto", "bf16", "fp32")
+
+
+def use_bf16(precision: str, device: torch.device) -> bool:
+    """Whether to autocast to bfloat16. Without native bf16 units a CPU emulates it, slower than fp32."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision != "auto":
+        return precision == "bf16"
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":
+        return torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+    return False
+
+
+_kept_freed_memory: bool | None = None  # keep_freed_memory's answer, once it has asked
+
+
 def keep_freed_memory() -> bool:
-    """Ask glibc to keep freed memory for reuse instead of returning it to the system.
+    """Ask glibc, once per process, to keep freed memory for reuse instead of returning it to the system.
 
     A training step allocates and frees the same large activations every step; by default glibc serves
     each from a fresh mmap and unmaps it on free, so every step pays page faults for its whole working set
     (1.3-1.5x slower at 120x160 on two cores, more at larger images). The numbers computed do not change.
     Returns False where there is no glibc (macOS, musl): there it is a no-op.
     """
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        m_trim_threshold, m_mmap_max = -1, -4  # from glibc's malloc.h
-        return bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, 2**31 - 1))
-    except (OSError, AttributeError):
-        return False
+    global _kept_freed_memory
+    if _kept_freed_memory is None:
+        try:
+            libc = ctypes.CDLL("libc.so.6")
+            m_trim_threshold, m_mmap_max = -1, -4  # from glibc's malloc.h
+            _kept_freed_memory = bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold,
+                                                                                          2**31 - 1))
+        except (OSError, AttributeError):
+            _kept_freed_memory = False
+    return _kept_freed_memory
 
 
 def train(cfg: TrainConfig) -> dict:
@@ -449,6 +478,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     if not 0.0 <= cfg.static_prob <= 1.0:
         raise ValueError(f"--static-prob must be within [0, 1], got {cfg.static_prob}")
 
+    bf16 = use_bf16(cfg.precision, device)
     resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
     mobile = EpisodeSet(cfg.mobile, tuple(cfg.cameras) if cfg.cameras else None, cfg.base_smoothing)
     static = EpisodeSet(cfg.static, mobile.cameras, cfg.base_smoothing) if cfg.static else None
@@ -509,7 +539,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         for k in range(cfg.val_batches):
             batch = torch.utils.data.default_collate([val_set[k * B + i] for i in range(B)])
             batch = {key: v.to(device) for key, v in batch.items()}
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 losses.append(float(model.loss(batch)["loss"]))
         model.train()
         return float(np.mean(losses))
@@ -532,6 +562,9 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
               + (f", {len(static)} static episodes, static prob {cfg.static_prob}" if static else ", no co-training")
               + f"; cameras {list(mobile.cameras)} at {image_size[0]}x{image_size[1]}; {cfg.policy} "
               f"preset {cfg.preset}, batch {B} x {world} process(es), {device}", file=sys.stderr)
+        print(f"precision {'bf16 autocast' if bf16 else 'fp32'} (--precision {cfg.precision}); allocator: "
+              + ("glibc keeps freed memory" if keep_freed_memory() else "the system's default (no glibc)"),
+              file=sys.stderr)
         if getattr(model_cfg, "backbone_norm", None) == "frozen_bn" and not cfg.backbone_weights and not resume:
             print("warning: a backbone with frozen batch norm from random weights has no normalization; its output "
                   "grows until the policy ignores qpos. Pass --backbone-weights FILE or --backbone-norm group_norm",
@@ -545,7 +578,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             logf.write(json.dumps(r) + "\n")
         for batch in loader:
             batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 losses = net(batch)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
@@ -630,7 +663,8 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--backbone-weights", default=d.backbone_weights, metavar="PATH")
     p.add_argument("--workers", type=int, default=d.workers)
     p.add_argument("--device", default=d.device)
-    p.add_argument("--bf16", action="store_true")
+    p.add_argument("--precision", default=d.precision, choices=PRECISIONS)
+    p.add_argument("--bf16", dest="precision", action="store_const", const="bf16", help="the same as --precision bf16")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", default=d.out)
     p.add_argument("--resume", action="store_true")

@@ -32,7 +32,7 @@ import math
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -68,6 +68,10 @@ class Config:
     videos: int = 2                         # mp4s of the first N trials
     out: str | None = None                  # output folder; None: <ckpt folder>/eval_<task> or runs/replay_<task>
     device: str = "cpu"                     # where the policy runs (cpu, cuda, mps)
+    precision: str = "fp32"                 # the policy's arithmetic: fp32, bf16 (weights cast once), or auto:
+                                            # bf16 where the hardware computes it natively
+    workers: int = 1                        # sim: trials run in this many processes at once, the cores shared
+                                            # among them; each trial's outcome is the same as with one
     warmup: int = 3                         # untimed policy queries before the trials (first calls pay for setup)
     background: bool = True                 # robot: run the policy off the 50 Hz loop, in a worker thread
     query_lead: int | None = None           # robot, background: steps a query is issued early; None: from the
@@ -575,20 +579,97 @@ def make_executor(policy: Policy, cfg: Config) -> ChunkExecutor:
                          cfg.ensemble_m)
 
 
+def _trial_record(i: int, info: dict, observations: Iterator[dict], video: Path | None) -> dict:
+    outcome = run_trial(observations, video)  # first: a trial may add to its info as it ends
+    record = {"trial": i, **info, **outcome}
+    if video is not None:
+        record["video"] = video.name
+    return record
+
+
 def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]]) -> list[dict]:
     """Run (info, observations) trials in order, with a progress bar; the first cfg.videos get an mp4 each."""
     records = []
     bar = tqdm(trials, desc=cfg.task, unit="trial")
     for i, (info, observations) in enumerate(bar):
         video = cfg.out_dir / f"trial_{i}_seed_{info['seed']}.mp4" if i < cfg.videos else None
-        outcome = run_trial(observations, video)  # first: a trial may add to its info as it ends
-        record = {"trial": i, **info, **outcome}
-        if video is not None:
-            record["video"] = video.name
-        records.append(record)
+        records.append(_trial_record(i, info, observations, video))
         bar.set_postfix({"success": sum(r["success"] for r in records)}, refresh=False)
     bar.close()
     return records
+
+
+class SimTrials:
+    """One process's share of a sim evaluation: the policy, its executor and a sim env, warmed up.
+
+    Each trial rebuilds the scene from its seed and the policy keeps no state between queries, so a trial's
+    outcome does not depend on which process ran it or what ran before it there."""
+
+    def __init__(self, policy: Policy, cfg: Config, warmup_seed: int):
+        self.policy, self.cfg = policy, cfg
+        self.executor = make_executor(policy, cfg)
+        self.env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names))
+        self.max_steps = cfg.max_steps or self.env.episode_len
+        self.mobile = self.env.task.layout == "mobile"
+        obs = self.env.reset(seed=warmup_seed)
+        for _ in range(cfg.warmup):
+            self.policy.act(obs["images"], obs["qpos"])
+        self.timing = Timing()
+
+    def trial(self, i: int, seed: int) -> tuple[dict, Iterator[dict]]:
+        info = {"seed": seed}
+        return info, policy_trial(self.env, self.policy, self.executor, seed, self.max_steps, self.timing,
+                                  info if self.mobile else None)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_worker: SimTrials | None = None  # a trial worker process's own
+
+
+def _start_worker(cfg: Config, threads: int, warmup_seed: int) -> None:
+    import torch
+
+    from cotrain import load_policy
+    global _worker
+    torch.set_num_threads(threads)
+    _worker = SimTrials(load_policy(cfg.ckpt, cfg.device, cfg.precision), cfg, warmup_seed)
+
+
+def _worker_trial(i: int, seed: int) -> tuple[dict, list[float], list[float]]:
+    info, observations = _worker.trial(i, seed)
+    cfg = _worker.cfg
+    video = cfg.out_dir / f"trial_{i}_seed_{seed}.mp4" if i < cfg.videos else None
+    record = _trial_record(i, info, observations, video)
+    timing, _worker.timing = _worker.timing, Timing()
+    return record, timing.queries, timing.steps
+
+
+def _run_parallel(cfg: Config, seeds: list[int]) -> tuple[list[dict], Timing]:
+    """The trials in cfg.workers processes at once, each with its share of the cores; records in seed order.
+    Processes are spawned, not forked: a fork of a process whose torch thread pool has run can hang."""
+    import multiprocessing
+
+    import torch
+
+    if not cfg.ckpt:
+        raise ConfigError("--workers above 1 needs --ckpt: each worker process loads the policy from its file")
+    threads = max(1, torch.get_num_threads() // cfg.workers)
+    records, timing = [], Timing()
+    with ProcessPoolExecutor(cfg.workers, multiprocessing.get_context("spawn"), initializer=_start_worker,
+                             initargs=(cfg, threads, seeds[0])) as pool:
+        futures = [pool.submit(_worker_trial, i, seed) for i, seed in enumerate(seeds)]
+        bar = tqdm(as_completed(futures), total=len(futures), desc=f"{cfg.task} ({cfg.workers} workers)",
+                   unit="trial")
+        for future in bar:
+            record, queries, steps = future.result()
+            records.append(record)
+            timing.queries += queries
+            timing.steps += steps
+            bar.set_postfix({"success": sum(r["success"] for r in records)}, refresh=False)
+        bar.close()
+    return sorted(records, key=lambda r: r["trial"]), timing
 
 
 def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, max_steps: int) -> dict:
@@ -613,25 +694,21 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
     else:
         seeds = trial_seeds(cfg.seed, cfg.trials, set(policy.data_seeds))
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
-    env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names))
-    try:
-        max_steps = cfg.max_steps or env.episode_len
-        obs = env.reset(seed=seeds[0])
-        for _ in range(cfg.warmup):
-            policy.act(obs["images"], obs["qpos"])
-        timing = Timing()
-        infos = [{"seed": s} for s in seeds]
-        mobile = env.task.layout == "mobile"
-        trials = [(info, policy_trial(env, policy, executor, info["seed"], max_steps, timing,
-                                      info if mobile else None)) for info in infos]
-        records = _run_trials(cfg, trials)
-        stage_names = env.task.stages
-    finally:
-        env.close()
+    task = TASKS[cfg.task]
+    max_steps = cfg.max_steps or task.episode_len
+    if cfg.workers > 1:
+        records, timing = _run_parallel(cfg, seeds)
+    else:
+        runner = SimTrials(policy, cfg, seeds[0])
+        try:
+            records = _run_trials(cfg, [runner.trial(i, s) for i, s in enumerate(seeds)])
+            timing = runner.timing
+        finally:
+            runner.close()
     skipped = [] if cfg.training_seeds else sorted(s for s in policy.data_seeds if cfg.seed <= s <= seeds[-1])
     results = {"mode": "policy", **_policy_info(cfg, policy, executor, max_steps),
                "seeds": seeds, "skipped_training_seeds": skipped, "training_seeds": cfg.training_seeds}
-    return _finish(results, records, stage_names, timing, cfg.out_dir)
+    return _finish(results, records, task.stages, timing, cfg.out_dir)
 
 
 def replay_noise_seeds(cfg: Config) -> list[int | None]:
@@ -815,6 +892,12 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     p.add_argument("--out", default=d.out, metavar="DIR",
                    help="output folder (default: <ckpt folder>/eval_<task>, or runs/replay_<task>)")
     p.add_argument("--device", default=d.device, help="where the policy runs (default: %(default)s)")
+    p.add_argument("--precision", default=d.precision, choices=["fp32", "bf16", "auto"],
+                   help="the policy's arithmetic: bf16 casts its weights once; auto: bf16 where the hardware "
+                        "computes it natively (default: %(default)s)")
+    p.add_argument("--workers", type=int, default=d.workers, metavar="N",
+                   help="sim: run trials in N processes at once, the cores shared among them; the same outcome "
+                        "per seed as with one (default: %(default)s)")
     p.add_argument("--warmup", type=int, default=d.warmup, help="untimed policy queries first "
                                                                 "(default: %(default)s)")
     p.add_argument("--blocking-queries", dest="background", action="store_false",
@@ -839,7 +922,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     if args.robot and args.training_seeds:
         p.error("--training-seeds names sim scenes; on the robot there are none")
     for name, low in (("trials", 1), ("max_steps", 1), ("videos", 0), ("warmup", 0), ("base_delay", 0),
-                      ("query_lead", 0)):
+                      ("query_lead", 0), ("workers", 1)):
         value = getattr(args, name)
         if value is not None and value < low:
             p.error(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
@@ -853,7 +936,7 @@ def _evaluate(cfg: Config) -> int:
         from cotrain import CheckpointError, load_policy  # here: torch is only needed for a policy
 
         try:
-            policy = load_policy(cfg.ckpt, cfg.device)
+            policy = load_policy(cfg.ckpt, cfg.device, cfg.precision)
         except CheckpointError as e:
             print(f"error: {e}", file=sys.stderr)
             return 1

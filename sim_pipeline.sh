@@ -24,6 +24,7 @@ SEED=${SEED:-0}                      # training seed (weights, split, samples)
 TRIALS=${TRIALS:-20}                 # evaluation trials, on scene seeds no demonstration used
 TRAIN_ARGS=${TRAIN_ARGS:-}           # more cotrain.py flags
 EVAL_ARGS=${EVAL_ARGS:-}             # more evaluate.py flags
+EVAL_WORKERS=${EVAL_WORKERS:-2}      # trials run in this many processes at once (the same outcomes as one)
 OUT=${OUT:-runs/sim_pipeline}        # everything this script makes goes here, anew each run
 DATA=${DATA:-}                       # reuse the demonstrations of an earlier run (its OUT/data) instead of
                                      # recording them: for training seeds or ablations on the same data
@@ -66,12 +67,13 @@ static=()
 if [ -n "$STATIC_TASK" ]; then static=(--static "$data/static" --static-prob "$STATIC_PROB"); fi
 t1=$(date +%s)
 # shellcheck disable=SC2086
-$PY cotrain.py --mobile "$data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone --bf16 \
+$PY cotrain.py --mobile "$data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone \
     --cameras $CAMERAS \
     --steps "$STEPS" --lr-schedule "$LR_SCHEDULE" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
 t2=$(date +%s)
 # shellcheck disable=SC2086
-$PY evaluate.py --ckpt "$OUT/act/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" --out "$OUT/eval" $EVAL_ARGS
+$PY evaluate.py --ckpt "$OUT/act/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" --workers "$EVAL_WORKERS" \
+    --out "$OUT/eval" $EVAL_ARGS
 t3=$(date +%s)
 collect_s=$((t1 - t0))
 if [ -n "$DATA" ]; then collect_s=null; fi   # nothing was recorded: no collection time to report
@@ -92,7 +94,8 @@ for line in open(sys.argv[1]):
         if [ -n "$DATA" ]; then
             echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
         fi
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS; do
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS \
+                 EVAL_WORKERS; do
             printf '%s=%q ' "$v" "${!v}"
         done
         echo "bash sim_pipeline.sh"

@@ -317,3 +317,58 @@ def test_training_keeps_freed_memory_for_reuse():
              for mode in ("default", "keep")}
     assert grown["default"] < 64 * 1024, grown   # unmapped on free
     assert grown["keep"] > 200 * 1024, grown     # kept for the next step
+
+
+def test_precision_auto_is_bf16_only_where_the_hardware_computes_it(monkeypatch):
+    cpu = torch.device("cpu")
+    assert cotrain.use_bf16("bf16", cpu) and not cotrain.use_bf16("fp32", cpu)
+    for avx512_bf16, amx, expected in ((False, False, False), (True, False, True), (False, True, True)):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
+        assert cotrain.use_bf16("auto", cpu) is expected
+    assert not cotrain.use_bf16("auto", torch.device("mps"))
+    with pytest.raises(ValueError, match="--precision must be one of auto, bf16, fp32, got 'fp16'"):
+        cotrain.use_bf16("fp16", cpu)
+    assert cotrain.parse_args(["--mobile", "d", "--bf16"]).precision == "bf16"  # the older flag
+    assert cotrain.parse_args(["--mobile", "d"]).precision == "auto"
+
+
+def test_the_precision_is_honoured_and_logged_and_the_allocator_set_once(data, tmp_path, monkeypatch, capsys):
+    calls, autocasts, real_autocast = [], [], torch.autocast
+
+    class FakeLibc:
+        def mallopt(self, param, value):
+            calls.append(param)
+            return 1
+
+    def autocast(device_type, dtype=None, enabled=True):
+        autocasts.append(enabled)
+        return real_autocast(device_type, dtype=dtype, enabled=enabled)
+
+    monkeypatch.setattr(cotrain, "_kept_freed_memory", None)
+    monkeypatch.setattr(cotrain.ctypes, "CDLL", lambda name: FakeLibc())
+    monkeypatch.setattr(cotrain.torch, "autocast", autocast)
+    for precision in ("fp32", "bf16"):
+        autocasts.clear()
+        train(tiny_cfg(data, tmp_path / precision, steps=2, val_every=2, precision=precision))
+        assert set(autocasts) == {precision == "bf16"}  # every training and validation pass
+    err = capsys.readouterr().err
+    assert "precision fp32 (--precision fp32)" in err and "precision bf16 autocast (--precision bf16)" in err
+    assert err.count("allocator: glibc keeps freed memory") == 2
+    assert sorted(calls) == [-4, -1]  # M_MMAP_MAX and M_TRIM_THRESHOLD, once for both runs
+
+
+def test_bf16_inference_gives_the_fp32_actions_within_a_tolerance(data, tmp_path):
+    train(tiny_cfg(data, tmp_path, steps=20, val_every=20, precision="fp32"))
+    fp32 = cotrain.load_policy(tmp_path / "policy_last.ckpt")
+    bf16 = cotrain.load_policy(tmp_path / "policy_last.ckpt", precision="bf16")
+    assert next(bf16.model.parameters()).dtype == torch.bfloat16
+    rng = np.random.default_rng(0)
+    std = fp32.stats["action_std"]
+    for _ in range(3):
+        images = {c: rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for c in fp32.camera_names}
+        qpos = rng.normal(size=14).astype(np.float32)
+        a, b = fp32.act(images, qpos), bf16.act(images, qpos)
+        assert b.dtype == np.float32 and not np.array_equal(a, b)  # bf16 did run
+        error = np.abs(a - b) / std  # in units of each action's spread over the demonstrations
+        assert error.max() < 0.05, error.max(axis=0)

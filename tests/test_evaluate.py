@@ -375,6 +375,63 @@ def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
     assert count == trials[0]["length"] + 1     # the first observation and one after each step
 
 
+def untrained_checkpoint(path: Path, task: str, size=(H, W)) -> Path:
+    """A tiny ACT with random weights saved as cotrain.py saves one: its actions follow the image, so each
+    scene's rollout is its own, and a trial run with another scene's seed shows it."""
+    import torch
+
+    import cotrain
+    from act import ACT, make_config
+
+    torch.manual_seed(0)
+    model = ACT(make_config("tiny", n_cameras=1))
+    env = SimEnv(task, image_size=size, cameras=("cam_high",))
+    env.reset(seed=0)
+    hold = env.hold_action()
+    env.close()
+    stats = {"qpos_mean": np.zeros(14), "qpos_std": np.ones(14), "action_mean": hold,
+             "action_std": np.r_[np.full(14, 0.05), 0.1, 0.2]}
+    cotrain.save_checkpoint(path, {
+        "kind": "act", "config": dataclasses.asdict(model.cfg), "model": model.state_dict(),
+        "stats": {k: torch.tensor(v, dtype=torch.float32) for k, v in stats.items()},
+        "camera_names": ["cam_high"], "image_size": list(size), "task": task, "data_seeds": [100001], "step": 0})
+    return path
+
+
+def video_frames(path: Path) -> np.ndarray:
+    capture, frames = cv2.VideoCapture(str(path)), []
+    while (frame := capture.read())[0]:
+        frames.append(frame[1])
+    capture.release()
+    return np.stack(frames)
+
+
+def test_trials_in_parallel_processes_give_each_seed_the_outcome_it_has_in_one(tmp_path):
+    import cotrain
+
+    ckpt = untrained_checkpoint(tmp_path / "policy.ckpt", "open_drawer")
+    cfg = Config(ckpt=str(ckpt), sim=True, task="open_drawer", trials=3, max_steps=80, videos=3, warmup=1)
+    policy = cotrain.load_policy(ckpt)
+    serial = evaluate_policy(policy, dataclasses.replace(cfg, out=str(tmp_path / "serial")))
+    parallel = evaluate_policy(policy, dataclasses.replace(cfg, out=str(tmp_path / "parallel"), workers=2))
+    assert [r["seed"] for r in serial["trials"]] == [100000, 100002, 100003]  # 100001 trained on
+    assert parallel["trials"] == serial["trials"]  # stage, length, where the base stopped, video name
+    # the tiny chunk of 10 less the base delay of 9: a query every step
+    assert parallel["latency"]["queries"] == serial["latency"]["queries"] == 3 * 80
+    assert parallel["settings"]["workers"] == 2
+    videos = [tmp_path / "serial" / r["video"] for r in serial["trials"]]
+    first = [video_frames(v) for v in videos]
+    assert not np.array_equal(first[0][-1], first[1][-1])  # the scenes differ, so a seed mix-up would show
+    for video, frames in zip(videos, first, strict=True):
+        assert np.array_equal(video_frames(tmp_path / "parallel" / video.name), frames), video.name
+
+
+def test_parallel_trials_need_a_checkpoint_file(policy, tmp_path):
+    cfg = Config(sim=True, task="transfer_cube", trials=2, workers=2, videos=0, out=str(tmp_path))
+    with pytest.raises(robot.ConfigError, match="--workers above 1 needs --ckpt"):
+        evaluate_policy(policy, cfg)
+
+
 def fake_cotrain(monkeypatch, policy):
     """Stand in for cotrain.py: load_policy gives `policy` for an existing file, CheckpointError otherwise."""
     module = types.ModuleType("cotrain")
@@ -382,7 +439,7 @@ def fake_cotrain(monkeypatch, policy):
     class CheckpointError(ValueError):
         pass
 
-    def load_policy(path, device="cpu"):
+    def load_policy(path, device="cpu", precision="fp32"):
         if not Path(path).is_file():
             raise CheckpointError(f"{path}: no such checkpoint")
         return policy
