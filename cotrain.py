@@ -26,6 +26,7 @@ import math
 import os
 import sys
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,10 +38,13 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
 from act import ACT, BACKBONE_NORMS, ACTConfig, make_config
+from diffusion import DiffusionConfig, DiffusionPolicy
+from diffusion import make_config as make_diffusion_config
 from episodes import Episode, EpisodeError, find_episodes
 
-# kind -> (model class, config class, config from a preset name); Diffusion and VINN join here
-POLICIES = {"act": (ACT, ACTConfig, make_config)}
+# kind -> (model class, config class, config from a preset name); a new policy is one file and one line here
+POLICIES = {"act": (ACT, ACTConfig, make_config),
+            "diffusion": (DiffusionPolicy, DiffusionConfig, make_diffusion_config)}
 
 
 @dataclass
@@ -61,7 +65,8 @@ class TrainConfig:
     backbone_norm: str | None = None  # frozen_bn or group_norm in the backbone (default: the preset's)
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
     cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
-    augment: bool = False           # random crop, small rotation and colour jitter, shared by all cameras
+    augment: bool | None = None     # random 95% crop, rotation within 5 degrees and colour jitter, shared by all
+                                    # cameras; None: the policy's habit (Diffusion yes, as the paper; ACT no)
     qpos_noise: float = 0.0         # std of Gaussian noise on the training qpos input (rad; grippers 0..1)
     base_smoothing: int = 5         # window (odd) of the moving average over real episodes' measured base velocity
                                     # before it becomes a label and enters the stats (1: off); sim labels untouched
@@ -182,6 +187,26 @@ def norm_stats(data: EpisodeSet) -> dict[str, np.ndarray]:
             "action_min": a.min(0) - 1e-4, "action_max": a.max(0) + 1e-4}
 
 
+def normalize_action(action: np.ndarray, stats: dict, how: str) -> np.ndarray:
+    """meanstd: (a - mean) / std (ACT); minmax: the demonstrations' range to [-1, 1] (Diffusion)."""
+    if how == "minmax":
+        return (action - stats["action_min"]) / (stats["action_max"] - stats["action_min"]) * 2 - 1
+    return (action - stats["action_mean"]) / stats["action_std"]
+
+
+def unnormalize_action(action: np.ndarray, stats: dict, how: str) -> np.ndarray:
+    if how == "minmax":
+        return (action + 1) / 2 * (stats["action_max"] - stats["action_min"]) + stats["action_min"]
+    return action * stats["action_std"] + stats["action_mean"]
+
+
+def center_zoom(images: list[np.ndarray]) -> list[np.ndarray]:
+    """The middle 95% of each image resized back: what a policy trained with augment_images saw on average."""
+    h, w = images[0].shape[:2]
+    M = cv2.getRotationMatrix2D((w / 2, h / 2), 0.0, 1 / 0.95)
+    return [cv2.warpAffine(img, M, (w, h), borderMode=cv2.BORDER_REFLECT) for img in images]
+
+
 def augment_images(images: list[np.ndarray], rng: np.random.Generator) -> list[np.ndarray]:
     """A 95% random crop resized back, a rotation within 5 degrees and colour jitter, the same for every camera."""
     h, w = images[0].shape[:2]
@@ -207,10 +232,11 @@ class Mixture(Dataset):
     """
 
     def __init__(self, mobile: Pool, static: Pool | None, stats: dict, chunk_size: int, image_size, seed: int,
-                 static_prob, augment: bool = False, qpos_noise: float = 0.0):
+                 static_prob, augment: bool = False, qpos_noise: float = 0.0, action_norm: str = "meanstd"):
         self.mobile, self.static = mobile, static
         self.stats = {k: v.astype(np.float32) for k, v in stats.items()}
         self.chunk_size, self.image_size, self.seed, self.augment = chunk_size, tuple(image_size), seed, augment
+        self.action_norm = action_norm
         self.static_prob = static_prob  # a float, or a function of the sample number (pretraining schedules)
         self.qpos_noise = qpos_noise
 
@@ -241,15 +267,23 @@ class Mixture(Dataset):
         qpos = data.qpos[i][t]
         if self.qpos_noise:  # the state seen, not the action targets: a copy of the motion so far says less
             qpos = qpos + rng.normal(0.0, self.qpos_noise, qpos.shape).astype(np.float32)
-        action = (action - s["action_mean"]) / s["action_std"]
+        action = normalize_action(action, s, self.action_norm)
         action[is_pad] = 0.0
         return {
             "qpos": torch.from_numpy((qpos - s["qpos_mean"]) / s["qpos_std"]),
-            "images": torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0),
+            "images": torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2),  # uint8: to_device makes floats
             "action": torch.from_numpy(action),
             "is_pad": torch.from_numpy(is_pad),
             "is_static": torch.tensor(use_static),
         }
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    """A collated batch on the device, its images as floats in [0, 1]. They travel from the loader's workers as
+    uint8, a quarter of the bytes that float32 would take through shared memory and the collate."""
+    out = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    out["images"] = out["images"].float().div_(255.0)
+    return out
 
 
 @dataclass
@@ -354,6 +388,9 @@ class LoadedPolicy:
         self.data_seeds = {int(s) for s in ckpt.get("data_seeds", [])}
         self.step = int(ckpt.get("step", 0))
         self.stats = {k: v.numpy() for k, v in ckpt["stats"].items()}
+        self.augmented = bool(ckpt.get("augment", False))  # trained on augment_images: show it the centre crop
+        self.action_norm = getattr(self.model, "action_normalization", "meanstd")
+        self.draws_noise = getattr(self.model, "draws_noise", False)
 
     @torch.inference_mode()
     def act(self, images: dict[str, np.ndarray], qpos: np.ndarray) -> np.ndarray:
@@ -361,12 +398,18 @@ class LoadedPolicy:
         frames = [images[cam] if images[cam].shape[:2] == self.image_size else
                   cv2.resize(images[cam], self.image_size[::-1], interpolation=cv2.INTER_AREA)
                   for cam in self.camera_names]
+        if self.augmented:
+            frames = center_zoom(frames)
+        q = ((qpos - s["qpos_mean"]) / s["qpos_std"]).astype(np.float32)
+        noise = {}
+        if self.draws_noise:  # seeded by the observation: the same one gives the same chunk, in any process
+            seed = zlib.crc32(q.tobytes(), zlib.crc32(b"".join(np.ascontiguousarray(f).tobytes() for f in frames)))
+            shape = (1, self.chunk_size, int(self.model.cfg.action_dim))
+            noise["noise"] = torch.randn(shape, generator=torch.Generator().manual_seed(seed)).to(self.device)
         x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div_(255.0)[None]
         x = x.to(self.device, self.dtype)
-        q = torch.from_numpy(((qpos - s["qpos_mean"]) / s["qpos_std"]).astype(np.float32))[None]
-        q = q.to(self.device, self.dtype)
-        chunk = self.model.predict(x, q)[0].float().cpu().numpy()
-        return chunk * s["action_std"] + s["action_mean"]
+        chunk = self.model.predict(x, torch.from_numpy(q)[None].to(self.device, self.dtype), **noise)
+        return unnormalize_action(chunk[0].float().cpu().numpy(), s, self.action_norm)
 
 
 def load_policy(path: str | Path, device: str = "cpu", precision: str = "fp32") -> LoadedPolicy:
@@ -396,13 +439,15 @@ def plot_curves(log: list[dict], out: Path) -> None:
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
     train = [r for r in log if "loss" in r]
     val = [r for r in log if "val_loss" in r]
-    for key in ("loss", "l1"):
-        ax[0].plot([r["step"] for r in train], [r[key] for r in train], label=f"train {key}")
+    ax[0].plot([r["step"] for r in train], [r["loss"] for r in train], label="train loss")
     ax[0].plot([r["step"] for r in val], [r["val_loss"] for r in val], "o-", label="val loss")
     ax[0].set_yscale("log")
     ax[0].set_xlabel("step")
     ax[0].legend()
-    ax[1].plot([r["step"] for r in train], [r["kl"] for r in train], label="train kl")
+    terms = [k for k in (train[0] if train else {}) if k not in ("step", "loss", "static_frac", "lr", "samples_s")]
+    for key in terms:  # the loss's parts: ACT's l1 and kl, Diffusion's mse
+        ax[1].plot([r["step"] for r in train], [r[key] for r in train], label=f"train {key}")
+    ax[1].set_yscale("log")
     ax[1].set_xlabel("step")
     ax[1].legend()
     fig.tight_layout()
@@ -524,12 +569,17 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     if cfg.pretrain_steps and static is None:
         raise ValueError("--pretrain-steps needs --static data")
     static_prob = (StaticSchedule(cfg.pretrain_steps * per_step) if cfg.pretrain_steps else cfg.static_prob)
+    augment = cfg.augment if cfg.augment is not None else getattr(model, "augment_by_default", False)
+    action_norm = getattr(model, "action_normalization", "meanstd")
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
-                        stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, cfg.augment, cfg.qpos_noise)
+                        stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, augment, cfg.qpos_noise,
+                        action_norm)
     loader = DataLoader(train_set, batch_size=B, sampler=StepSampler(step, total, B, rank, world),
                         num_workers=cfg.workers, prefetch_factor=4 if cfg.workers else None,
+                        pin_memory=device.type == "cuda",
                         generator=torch.Generator().manual_seed(cfg.seed))  # leaves the global RNG to dropout
-    val_set = Mixture(Pool(mobile, val_eps), None, stats, model_cfg.chunk_size, image_size, cfg.seed + 1, 0.0) \
+    val_set = Mixture(Pool(mobile, val_eps), None, stats, model_cfg.chunk_size, image_size, cfg.seed + 1, 0.0,
+                      action_norm=action_norm) \
         if len(val_eps) else None
 
     @torch.no_grad()
@@ -538,7 +588,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         losses = []
         for k in range(cfg.val_batches):
             batch = torch.utils.data.default_collate([val_set[k * B + i] for i in range(B)])
-            batch = {key: v.to(device) for key, v in batch.items()}
+            batch = to_device(batch, device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 losses.append(float(model.loss(batch)["loss"]))
         model.train()
@@ -548,7 +598,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         save_checkpoint(out / name, {
             "kind": cfg.policy, "config": dataclasses.asdict(model_cfg), "model": model.state_dict(),
             "stats": {k: torch.from_numpy(np.asarray(v, np.float32)) for k, v in stats.items()},
-            "camera_names": list(mobile.cameras), "image_size": list(image_size),
+            "camera_names": list(mobile.cameras), "image_size": list(image_size), "augment": augment,
             "task": next((t for t in mobile.tasks if t), None),
             "data_seeds": sorted({int(s) for s in mobile.seeds if s is not None}),
             "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
@@ -577,7 +627,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         for r in log if master else ():
             logf.write(json.dumps(r) + "\n")
         for batch in loader:
-            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            batch = to_device(batch, device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
                 losses = net(batch)
             optimizer.zero_grad(set_to_none=True)
@@ -585,6 +635,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             for group, base in zip(optimizer.param_groups, base_lrs, strict=True):
                 group["lr"] = base * lr_factor(cfg, step, total)
             optimizer.step()
+            if hasattr(model, "after_step"):  # Diffusion's EMA of the weights
+                model.after_step()
             step += 1
             if not master:
                 continue
@@ -654,7 +706,7 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     p.add_argument("--backbone-norm", default=d.backbone_norm, choices=BACKBONE_NORMS)
     p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"))
     p.add_argument("--cameras", nargs="+", default=d.cameras, metavar="CAM")
-    p.add_argument("--augment", action="store_true")
+    p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=d.augment)
     p.add_argument("--qpos-noise", type=float, default=d.qpos_noise)
     p.add_argument("--base-smoothing", type=int, default=d.base_smoothing)
     p.add_argument("--train-ratio", type=float, default=d.train_ratio)

@@ -30,7 +30,7 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
 from typing import NoReturn
@@ -155,7 +155,7 @@ class EpisodeWriter:
         return buf.reshape(-1)
 
     def _frames(self, images) -> dict[str, np.ndarray]:
-        if not isinstance(images, dict):
+        if not isinstance(images, Mapping):
             raise EpisodeError(f"{self.out_dir}: obs['images'] must be a dict camera -> HxWx3 uint8 image")
         shape = self._shape
         frames = {}
@@ -680,7 +680,7 @@ def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | P
     out, writer = Path(out), None
     try:
         for frame in frames:
-            images = list(frame.values()) if isinstance(frame, dict) else [frame]
+            images = list(frame.values()) if isinstance(frame, Mapping) else [frame]
             if writer is None:
                 h, w = images[0].shape[:2]
                 size = (w * len(images), h)

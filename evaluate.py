@@ -608,7 +608,9 @@ class SimTrials:
     def __init__(self, policy: Policy, cfg: Config, warmup_seed: int):
         self.policy, self.cfg = policy, cfg
         self.executor = make_executor(policy, cfg)
-        self.env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names))
+        # cameras rendered only for the queries and videos that read them
+        self.env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names),
+                          lazy_images=True)
         self.max_steps = cfg.max_steps or self.env.episode_len
         self.mobile = self.env.task.layout == "mobile"
         obs = self.env.reset(seed=warmup_seed)

@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -301,12 +301,39 @@ class BaseModel:
 BASE_DELAY = 9
 
 
+class Frames(Mapping):
+    """An observation's camera images, each rendered when first read and kept (SimEnv's lazy_images).
+    Rendering is most of a step's cost, and a chunked policy reads the cameras once a chunk: in a rollout most
+    steps never pay for it. The images of a step can only be read while the sim is still at that step."""
+
+    def __init__(self, env: SimEnv):
+        self._env, self._when, self._images = env, env.now(), {}
+
+    def __getitem__(self, cam: str) -> np.ndarray:
+        if cam not in self._images:
+            if cam not in self._env.camera_names:
+                raise KeyError(cam)
+            if self._env.now() != self._when:
+                raise RuntimeError(f"the {cam} image of step {self._when[1]} was first read after the sim moved "
+                                   f"on (to step {self._env.t}); read an observation's images before stepping")
+            self._images[cam] = self._env.render(cam)
+        return self._images[cam]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._env.camera_names)
+
+    def __len__(self) -> int:
+        return len(self._env.camera_names)
+
+
 class SimEnv:
     """One task in one PyBullet world: reset(seed) -> obs, step(action16) -> obs, expert() -> action16."""
 
     def __init__(self, task: str, image_size: tuple[int, int] = (120, 160),
                  cameras: tuple[str, ...] | None = CAMERA_NAMES, base: BaseModel | None = None,
-                 gui: bool = False):
+                 gui: bool = False, lazy_images: bool = False):
+        """lazy_images: render each camera only when an observation's image is read (a rollout of a chunked
+        policy reads them once a chunk), which must then be before the next step or reset."""
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
         self.task = TASKS[task]()
@@ -316,6 +343,7 @@ class SimEnv:
             if cam not in CAMERA_NAMES + ("cam_low",):
                 raise ValueError(f"unknown camera {cam!r}: expected some of {CAMERA_NAMES + ('cam_low',)}")
         self.image_size = tuple(image_size)
+        self.lazy_images = lazy_images
         self.base_model = base or BaseModel()
         self.dt = DT
         self.episode_len = self.task.episode_len
@@ -325,6 +353,11 @@ class SimEnv:
             f.write(robot_urdf(self.layout))
         self.t = 0
         self.stage = 0
+        self._resets = 0
+
+    def now(self) -> tuple[int, int]:
+        """(episode, step): which state of the world an observation belongs to."""
+        return self._resets, self.t
 
     # --- world -------------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, noise_seed: int | None = None) -> dict:
@@ -365,6 +398,7 @@ class SimEnv:
         self._grip_target = {"left": 1.0, "right": 1.0}
         self._setup_base_noise()
         self.t = 0
+        self._resets += 1
         self.stage = 0
         self._expert = self.task.expert(self)
         # let objects settle under the arms' hold before the first observation
@@ -546,7 +580,7 @@ class SimEnv:
             "qvel": np.array(qvel, dtype=np.float32),
             "effort": np.array(effort, dtype=np.float32),
             "base_vel": base_vel.astype(np.float32),
-            "images": {cam: self.render(cam) for cam in self.camera_names},
+            "images": Frames(self) if self.lazy_images else {cam: self.render(cam) for cam in self.camera_names},
             "stage": self.stage,
             "success": self.success,
         }

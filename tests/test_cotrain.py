@@ -79,7 +79,11 @@ def test_static_fraction_matches_static_prob_and_static_base_is_zero(data):
                 a = it["action"].numpy() * stats["action_std"] + stats["action_mean"]
                 assert np.allclose(a[~it["is_pad"].numpy(), 14:], 0.0, atol=1e-5)
             assert it["images"].shape == (3, 3, H, W)
-            assert it["images"].dtype == torch.float32 and float(it["images"].max()) <= 1.0
+            assert it["images"].dtype == torch.uint8  # to_device makes floats in [0, 1] of them
+    batch = torch.utils.data.default_collate(items[:2])
+    images = cotrain.to_device(batch, torch.device("cpu"))["images"]
+    assert images.dtype == torch.float32 and 0.0 < float(images.max()) <= 1.0
+    torch.testing.assert_close(images, batch["images"].float() / 255.0)
 
 
 def test_qpos_noise_perturbs_the_state_seen_not_the_targets(data):

@@ -127,6 +127,41 @@ def test_observation_layout_and_cameras():
         env.close()
 
 
+def test_lazy_images_are_the_eager_ones_rendered_only_when_read():
+    eager, lazy = SimEnv("open_drawer", image_size=(24, 32)), SimEnv("open_drawer", image_size=(24, 32),
+                                                                      lazy_images=True)
+    renders = []
+    render = lazy.render
+    lazy.render = lambda cam: renders.append((lazy.t, cam)) or render(cam)
+    try:
+        a, b = eager.reset(seed=3), lazy.reset(seed=3)
+        assert set(b["images"]) == set(a["images"]) and len(b["images"]) == 3 and renders == []  # keys: no render
+        for t in range(12):
+            action = eager.expert()
+            np.testing.assert_array_equal(action, lazy.expert())
+            if t % 5 == 0:  # a chunked policy's queries: these steps' images are read, the others never
+                for cam in a["images"]:
+                    np.testing.assert_array_equal(b["images"][cam], a["images"][cam])
+                b["images"]["cam_high"]  # read again: kept, not rendered again
+            a, b = eager.step(action), lazy.step(action)
+            np.testing.assert_array_equal(a["qpos"], b["qpos"])
+        assert renders == [(t, cam) for t in (0, 5, 10) for cam in lazy.camera_names]
+        with pytest.raises(KeyError):
+            b["images"]["cam_low"]
+        old = b["images"]
+        lazy.step(lazy.expert())
+        with pytest.raises(RuntimeError, match="cam_high image of step 12 was first read after the sim moved on "
+                                               "\\(to step 13\\)"):
+            old["cam_high"]
+        first = lazy.reset(seed=3)["images"]
+        lazy.reset(seed=3)
+        with pytest.raises(RuntimeError, match="step 0 was first read after the sim moved on"):  # another episode
+            first["cam_high"]
+    finally:
+        eager.close()
+        lazy.close()
+
+
 def test_grasps_hold_by_friction_not_attachment():
     env = SimEnv("transfer_cube", cameras=())
     try:

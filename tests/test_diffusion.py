@@ -1,0 +1,152 @@
+"""Diffusion Policy: the noise schedule, DDPM's forward process and DDIM's update on hand-computed numbers, the
+EMA of the weights, the U-Net's shapes, and a tiny model that learns two demonstrations' chunks."""
+
+import math
+
+import pytest
+import torch
+
+import diffusion
+from diffusion import DiffusionPolicy, add_noise, ddim_step, ddim_timesteps, make_config, squared_cosine_alphas_cumprod
+
+
+def test_the_squared_cosine_schedule_on_two_levels():
+    # alpha_bar(s) = cos((s + 0.008) / 1.008 * pi / 2)^2: 0.999845 at 0, 0.493767 at 1/2, 0 at 1
+    # beta_0 = 1 - 0.493767 / 0.999845 = 0.506156; beta_1 = 1 - 0 / 0.493767 = 1, capped at 0.999
+    acp = squared_cosine_alphas_cumprod(2)
+    assert acp.dtype == torch.float64
+    assert acp.tolist() == pytest.approx([1 - 0.5061564, (1 - 0.5061564) * 0.001], rel=1e-6)
+    fifty = squared_cosine_alphas_cumprod(50)
+    assert (fifty[1:] < fifty[:-1]).all() and 0.99 < fifty[0] < 1 and fifty[-1] < 1e-3
+
+
+def test_the_forward_process_mixes_signal_and_noise_by_the_level():
+    acp = torch.tensor([0.64, 0.36], dtype=torch.float64)
+    x0, noise = torch.full((2, 3, 16), 0.5), torch.full((2, 3, 16), -1.0)
+    x = add_noise(x0, noise, torch.tensor([0, 1]), acp)
+    # level 0: 0.8 * 0.5 + 0.6 * -1 = -0.2; level 1: 0.6 * 0.5 + 0.8 * -1 = -0.5, per sample
+    torch.testing.assert_close(x[0], torch.full((3, 16), -0.2))
+    torch.testing.assert_close(x[1], torch.full((3, 16), -0.5))
+
+
+def test_ddim_steps_are_deterministic_and_clip_the_clean_estimate():
+    assert ddim_timesteps(50, 10) == [45, 40, 35, 30, 25, 20, 15, 10, 5, 0]
+    assert ddim_timesteps(50, 1) == [0]
+    acp = torch.tensor([0.81, 0.64], dtype=torch.float64)
+    x, eps = torch.tensor([0.2]), torch.tensor([0.5])
+    # from level 1 (abar 0.64) to level 0 (abar 0.81): x0 = (0.2 - 0.6 * 0.5) / 0.8 = -0.125,
+    # x' = 0.9 * -0.125 + sqrt(0.19) * 0.5 = 0.1054449
+    assert float(ddim_step(x, eps, 1, 0, acp)) == pytest.approx(0.1054449, abs=1e-6)
+    # past the last level (t_prev < 0) abar is 1: the clean estimate itself
+    assert float(ddim_step(x, eps, 1, -1, acp)) == pytest.approx(-0.125, abs=1e-6)
+    # an estimate outside the actions' range [-1, 1] is clipped: x0 = 2 / 0.8 = 2.5 -> 1
+    assert float(ddim_step(torch.tensor([2.0]), torch.tensor([0.0]), 1, -1, acp)) == 1.0
+
+
+def tiny_policy(n_cameras: int = 1, **overrides) -> DiffusionPolicy:
+    torch.manual_seed(0)
+    return DiffusionPolicy(make_config("tiny", n_cameras=n_cameras, **overrides))
+
+
+def test_the_ema_copies_first_then_follows_with_a_rising_decay_and_is_what_acts():
+    policy = tiny_policy()
+    weights = list(policy.net.parameters())
+    images, qpos = torch.rand(1, 1, 3, 24, 32), torch.zeros(1, 14)
+    noise = torch.randn(1, 8, 16)
+    before = policy.predict(images, qpos, noise)
+    with torch.no_grad():
+        for p in weights:
+            p.fill_(0.01)
+    torch.testing.assert_close(policy.predict(images, qpos, noise), before)  # new weights, but the EMA acts
+    policy.after_step()  # the first update: decay 1 - 1^-0.75 = 0, a copy
+    assert all(torch.all(e == 0.01) for e in policy.ema.parameters())
+    with torch.no_grad():
+        for p in weights:
+            p.fill_(0.03)
+    policy.after_step()  # decay 1 - 2^-0.75 = 0.405396
+    expected = 0.405396 * 0.01 + (1 - 0.405396) * 0.03
+    assert all(torch.allclose(e, torch.full_like(e, expected)) for e in policy.ema.parameters())
+    policy.after_step()  # decay 1 - 3^-0.75 = 0.561309, towards 0.03
+    expected = 0.561309 * expected + (1 - 0.561309) * 0.03
+    assert all(torch.allclose(e, torch.full_like(e, expected)) for e in policy.ema.parameters())
+    assert int(policy.ema_updates) == 3 and "ema_updates" in policy.state_dict()
+    assert not any(p.requires_grad for p in policy.ema.parameters())
+    # the optimizer trains the net alone
+    trained = {id(p) for group in policy.param_groups() for p in group["params"]}
+    assert trained == {id(p) for p in weights}
+    assert min(1 - (1 + 10**6) ** -0.75, 0.9999) == 0.9999  # the ceiling, reached late
+
+
+def test_shapes_padding_and_bad_input():
+    policy = tiny_policy(n_cameras=2)
+    B, k = 3, policy.cfg.chunk_size
+    batch = {"images": torch.rand(B, 2, 3, 24, 32), "qpos": torch.randn(B, 14),
+             "action": torch.rand(B, k, 16) * 2 - 1, "is_pad": torch.zeros(B, k, dtype=torch.bool)}
+    losses = policy.loss(batch)
+    assert losses["loss"].dim() == 0 and losses["loss"].dtype == torch.float32
+    losses["loss"].backward()
+    assert all(p.grad is not None for p in policy.net.unet.parameters())
+    chunk = policy.predict(batch["images"], batch["qpos"])
+    assert chunk.shape == (B, k, 16) and chunk.abs().max() <= 1.0
+    # the loss averages the squared noise error over the non-padded steps only: with a predictor that says 0,
+    # it is the mean square of the drawn noise there
+    padded = {**batch, "is_pad": torch.zeros(B, k, dtype=torch.bool)}
+    padded["is_pad"][:, -3:] = True
+    policy.net.unet.forward = lambda x, t, cond: torch.zeros_like(x)
+    torch.manual_seed(1)
+    loss = float(policy.loss(padded)["loss"])
+    torch.manual_seed(1)
+    noise = torch.randn(B, k, 16)
+    assert loss == pytest.approx(float((noise[:, :-3] ** 2).mean()), rel=1e-5)
+    assert loss != pytest.approx(float((noise ** 2).mean()), rel=1e-3)
+    with pytest.raises(ValueError, match=r"images must be \(B, 2, 3, H, W\)"):
+        policy.predict(batch["images"][:, :1], batch["qpos"])
+    with pytest.raises(ValueError, match="chunk_size 10 must be a multiple of 4"):
+        make_config("tiny", chunk_size=10, down_dims=(16, 32, 64))  # halved twice
+    with pytest.raises(ValueError, match="always use group norm"):
+        make_config("tiny", backbone_norm="frozen_bn")
+    with pytest.raises(ValueError, match="chunk_sise"):
+        make_config("tiny", chunk_sise=8)
+    assert make_config("paper").chunk_size == 64 and make_config("paper").inference_steps == 10
+
+
+def test_a_tiny_policy_learns_two_demonstrations_chunks():
+    """Two observations, each with its own chunk: after training, DDIM from fresh noise lands near the chunk
+    of the observation it is given, far nearer than the untrained policy, and not near the other one."""
+    policy = tiny_policy()
+    k = policy.cfg.chunk_size
+    t = torch.linspace(0, 1, k)[:, None]
+    chunks = torch.stack([0.8 * torch.sin(3 * t + torch.arange(16) * 0.2),
+                          -0.6 * torch.cos(2 * t + torch.arange(16) * 0.3)])  # (2, k, 16) in [-1, 1]
+    images = torch.stack([torch.full((1, 3, 24, 32), 0.1), torch.full((1, 3, 24, 32), 0.9)])
+    images[1, 0, :, :12] = 0.2  # the two scenes differ in content, not only brightness
+    qpos = torch.stack([torch.zeros(14), torch.ones(14)])
+
+    def error() -> tuple[float, float]:
+        torch.manual_seed(2)
+        out = policy.predict(images, qpos)
+        own = float((out - chunks).abs().mean())
+        other = float((out - chunks.flip(0)).abs().mean())
+        return own, other
+
+    untrained, _ = error()
+    optimizer = torch.optim.AdamW(policy.param_groups())
+    batch = {"images": images.repeat(8, 1, 1, 1, 1), "qpos": qpos.repeat(8, 1), "action": chunks.repeat(8, 1, 1),
+             "is_pad": torch.zeros(16, k, dtype=torch.bool)}
+    for _ in range(400):
+        loss = policy.loss(batch)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        policy.after_step()
+    own, other = error()
+    assert own < 0.1 and own < untrained / 4 and own < other / 4, (own, other, untrained)
+
+
+def test_the_schedule_survives_a_cast_to_bf16():
+    policy = tiny_policy()
+    policy.to(torch.bfloat16)
+    assert policy.alphas_cumprod.dtype == torch.float64
+    chunk = policy.predict(torch.rand(1, 1, 3, 24, 32, dtype=torch.bfloat16), torch.zeros(1, 14, dtype=torch.bfloat16))
+    assert chunk.dtype == torch.float32 and torch.isfinite(chunk).all()
+    assert math.isclose(diffusion.PRESETS["paper"].ema_power, 0.75)
