@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from act import ACT, make_config
 from cotrain import (
+    POLICIES,
     PRECISIONS,
     EpisodeSet,
     Mixture,
@@ -60,11 +60,17 @@ def sync(device) -> None:
         torch.cuda.synchronize()
 
 
+def build(policy: str, preset: str, **overrides):
+    model_cls, _, make_config = POLICIES[policy]
+    cfg = make_config(preset, **overrides)
+    return cfg, model_cls(cfg)
+
+
 def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | None,
-                channels_last: bool = False) -> dict:
-    """Median time of a full optimizer step (forward, L1 + KL, backward, AdamW) after a warm-up step."""
-    cfg = make_config(preset, **({"batch_size": batch} if batch else {}))
-    model = ACT(cfg).to(device).train()
+                channels_last: bool = False, policy: str = "act") -> dict:
+    """Median time of a full optimizer step (forward, loss, backward, AdamW) after a warm-up step."""
+    cfg, model = build(policy, preset, **({"batch_size": batch} if batch else {}))
+    model = model.to(device).train()
     if channels_last:
         model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.param_groups(), fused=device.type in ("cpu", "cuda"))  # as cotrain.py
@@ -78,21 +84,24 @@ def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if hasattr(model, "after_step"):
+            model.after_step()
         sync(device)
         if i:  # the first step allocates and warms up
             times.append(time.perf_counter() - t0)
     s = statistics.median(times)
     peak = torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else peak_rss_mb()
-    return {"what": "train", "preset": preset, "image_size": list(size), "batch": cfg.batch_size, "bf16": bf16,
-            "channels_last": channels_last, "s_per_step": s, "samples_per_s": cfg.batch_size / s, "peak_mb": peak,
-            "params_m": sum(p.numel() for p in model.parameters()) / 1e6}
+    return {"what": "train", "policy": policy, "preset": preset, "image_size": list(size), "batch": cfg.batch_size,
+            "bf16": bf16, "channels_last": channels_last, "s_per_step": s, "samples_per_s": cfg.batch_size / s,
+            "peak_mb": peak, "params_m": sum(p.numel() for p in model.parameters()) / 1e6}
 
 
 @torch.inference_mode()
-def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last: bool = False) -> dict:
-    """Latency of one query at batch 1 (the robot's case), median over reps after warm-up."""
-    cfg = make_config(preset)
-    model = ACT(cfg).to(device).eval()
+def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last: bool = False,
+                policy: str = "act") -> dict:
+    """Latency of one query at batch 1 (the robot's case; Diffusion: its DDIM steps), median over reps."""
+    cfg, model = build(policy, preset)
+    model = model.to(device).eval()
     if channels_last:
         model.to(memory_format=torch.channels_last)
     data = fake_batch(cfg, 1, size, device)
@@ -107,7 +116,8 @@ def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last:
         sync(device)
         if i >= 3:
             times.append(time.perf_counter() - t0)
-    return {"what": "infer", "preset": preset, "image_size": list(size), "bf16": bf16, "channels_last": channels_last,
+    return {"what": "infer", "policy": policy, "preset": preset, "image_size": list(size), "bf16": bf16,
+            "channels_last": channels_last,
             "ms_per_query": 1000 * statistics.median(times), "p95_ms": 1000 * float(np.percentile(times, 95))}
 
 
@@ -247,9 +257,10 @@ def run_one(args) -> dict:
     channels_last = args.layout == "channels_last"
     if args.one == "train":
         return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, bf16, args.batch_size,
-                           channels_last)
+                           channels_last, args.policy)
     if args.one == "infer":
-        return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, bf16, channels_last)
+        return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, bf16, channels_last,
+                           args.policy)
     if args.one == "teleop":
         return bench_teleop(tuple(args.image_size), args.teleop_steps, args.teleop_episodes, args.bus_latency[0])
     if args.one == "robot-loop":
@@ -307,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", choices=MODES, nargs="*", default=KINDS,
                    help="what to measure (reference: the paper's shapes beside the reference code's figures)")
+    p.add_argument("--policy", default="act", choices=list(POLICIES), help="train and infer: the policy kind")
     p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
     p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")
@@ -343,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
 
     jobs = []
     size = args.image_size or [120, 160]
-    common = ["--device", args.device, "--threads", str(args.threads), "--precision", args.precision,
+    common = ["--device", args.device, "--threads", str(args.threads), "--precision", args.precision, "--policy",
+              args.policy,
               "--layout", args.layout, "--allocator", args.allocator]
     if "train" in args.only:
         for preset in args.presets:
@@ -369,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                 jobs.append(["--one", "robot-loop", "--policy-latency", str(latency), "--loop-steps",
                              str(args.loop_steps)] + (["--background"] if background else []))
     if "reference" in args.only:
-        results = [child(job, common) for job in reference_jobs(args)]
+        results = [child(job, [*common, "--policy", "act"]) for job in reference_jobs(args)]  # the reference is ACT
         for r in results:
             if r is not None and args.json:
                 print(json.dumps(r))
@@ -383,11 +396,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             print(json.dumps(r))
         elif r["what"] == "train":
-            print(f"train  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch {r['batch']:<3} "
+            print(f"train  {r['policy']} {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} "
+                  f"batch {r['batch']:<3} "
                   f"{flags(r)}{r['s_per_step']:.3f} s/step  {r['samples_per_s']:.1f} samples/s  "
                   f"peak {r['peak_mb']:.0f} MB  ({r['params_m']:.1f} M params)")
         elif r["what"] == "infer":
-            print(f"infer  {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch 1  "
+            print(f"infer  {r['policy']} {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch 1  "
                   f"{flags(r)}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
         elif r["what"] == "teleop":
             frames = ", ".join(f"{n} {f} frames {s} stale {d} dropped" for n, (f, s, d) in r["cameras"].items())

@@ -376,3 +376,32 @@ def test_bf16_inference_gives_the_fp32_actions_within_a_tolerance(data, tmp_path
         assert b.dtype == np.float32 and not np.array_equal(a, b)  # bf16 did run
         error = np.abs(a - b) / std  # in units of each action's spread over the demonstrations
         assert error.max() < 0.05, error.max(axis=0)
+
+
+def test_diffusion_trains_through_the_same_pipeline_and_acts_in_real_units(data, tmp_path):
+    train(tiny_cfg(data, tmp_path, policy="diffusion", steps=4, val_every=2))
+    ckpt = torch.load(tmp_path / "policy_last.ckpt", weights_only=True)
+    assert ckpt["kind"] == "diffusion" and ckpt["augment"] is True  # the paper's augmentation, by default
+    assert any(k.startswith("ema.") for k in ckpt["model"]) and int(ckpt["model"]["ema_updates"]) == 4
+    policy = cotrain.load_policy(tmp_path / "policy_last.ckpt")
+    assert policy.kind == "diffusion" and policy.action_norm == "minmax" and policy.chunk_size == 8
+    images = {c: np.full((H, W, 3), 90, np.uint8) for c in policy.camera_names}
+    chunk = policy.act(images, np.zeros(14, np.float32))
+    # the same observation, the same chunk (its noise is seeded by the observation); another, another chunk
+    np.testing.assert_array_equal(chunk, policy.act(images, np.zeros(14, np.float32)))
+    assert not np.array_equal(chunk, policy.act(images, np.full(14, 0.1, np.float32)))
+    # in real units: within the demonstrations' range (DDIM clips its estimate to [-1, 1])
+    s = policy.stats
+    assert chunk.shape == (8, 16)
+    assert np.all(chunk >= s["action_min"] - 1e-5) and np.all(chunk <= s["action_max"] + 1e-5)
+
+
+def test_action_normalizations_round_trip():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(5, 16)).astype(np.float32)
+    stats = {"action_mean": a.mean(0), "action_std": a.std(0), "action_min": a.min(0), "action_max": a.max(0)}
+    scaled = cotrain.normalize_action(a, stats, "minmax")
+    assert scaled.min() == pytest.approx(-1.0) and scaled.max() == pytest.approx(1.0)
+    for how in ("minmax", "meanstd"):
+        back = cotrain.unnormalize_action(cotrain.normalize_action(a, stats, how), stats, how)
+        np.testing.assert_allclose(back, a, rtol=1e-5, atol=1e-5)
