@@ -41,10 +41,13 @@ from act import ACT, BACKBONE_NORMS, ACTConfig, make_config
 from diffusion import DiffusionConfig, DiffusionPolicy
 from diffusion import make_config as make_diffusion_config
 from episodes import Episode, EpisodeError, find_episodes
+from vinn import VINN, VINNConfig, chunk_targets
+from vinn import make_config as make_vinn_config
 
 # kind -> (model class, config class, config from a preset name); a new policy is one file and one line here
 POLICIES = {"act": (ACT, ACTConfig, make_config),
-            "diffusion": (DiffusionPolicy, DiffusionConfig, make_diffusion_config)}
+            "diffusion": (DiffusionPolicy, DiffusionConfig, make_diffusion_config),
+            "vinn": (VINN, VINNConfig, make_vinn_config)}
 
 
 @dataclass
@@ -382,6 +385,9 @@ class LoadedPolicy:
         self.dtype = torch.bfloat16 if use_bf16(precision, self.device) else torch.float32
         self.model.to(self.dtype)
         self.camera_names = tuple(ckpt["camera_names"])
+        if len(self.camera_names) != ckpt["config"].get("n_cameras", len(self.camera_names)):
+            raise CheckpointError(f"{path}: {len(self.camera_names)} camera names {list(self.camera_names)} for a "
+                                  f"model of {ckpt['config']['n_cameras']} cameras")
         self.image_size = tuple(ckpt["image_size"])
         self.chunk_size = int(ckpt["config"]["chunk_size"])
         self.task = ckpt.get("task")
@@ -444,7 +450,7 @@ def plot_curves(log: list[dict], out: Path) -> None:
     ax[0].set_yscale("log")
     ax[0].set_xlabel("step")
     ax[0].legend()
-    terms = [k for k in (train[0] if train else {}) if k not in ("step", "loss", "static_frac", "lr", "samples_s")]
+    terms = [k for k in (train[0] if train else {}) if k not in ("step", "loss", "static_frac", "lr", "samples_per_s")]
     for key in terms:  # the loss's parts: ACT's l1 and kl, Diffusion's mse
         ax[1].plot([r["step"] for r in train], [r[key] for r in train], label=f"train {key}")
     ax[1].set_yscale("log")
@@ -660,6 +666,10 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             log.append(row)
             logf.write(json.dumps(row) + "\n")
             logf.flush()
+        if master and hasattr(model, "set_index"):  # VINN: the retrieval index and its k, from the final encoders
+            model_cfg = build_retrieval(model, mobile, train_eps, val_eps, stats, image_size, device)
+            checkpoint("policy_last.ckpt")
+            checkpoint("policy_best.ckpt")  # one index, built once: the last encoders'
         if master:
             plot_curves(log, out / "curves.png")
     finally:
@@ -667,6 +677,44 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         if logf:
             logf.close()
     return {"best_val": best, "step": step, "out": str(out)}
+
+
+@torch.no_grad()
+def build_retrieval(model: torch.nn.Module, mobile: EpisodeSet, train_eps: np.ndarray, val_eps: np.ndarray,
+                    stats: dict, image_size: tuple[int, int], device: torch.device, val_every: int = 5):
+    """VINN after its BYOL training: every step of the training episodes into the retrieval index, then k set
+    by the lowest error on the validation episodes' steps (every val_every-th). Returns the updated config."""
+    if not len(val_eps):
+        raise ValueError("VINN picks its k on validation episodes: --train-ratio must leave at least one out")
+    model.eval()
+    chunk = model.cfg.chunk_size
+
+    def encode(episodes, every):
+        feats, qpos, actions, chunks, lengths = [], [], [], [], []
+        for i in episodes:
+            steps = np.arange(0, mobile.lengths[i], every)
+            a = normalize_action(mobile.action[i], stats, "meanstd").astype(np.float32)
+            for start in range(0, len(steps), 64):
+                frames = [[img if img.shape[:2] == image_size else
+                           cv2.resize(img, image_size[::-1], interpolation=cv2.INTER_AREA)
+                           for img in mobile.images(i, int(t))] for t in steps[start:start + 64]]
+                x = torch.from_numpy(np.stack(frames)).permute(0, 1, 4, 2, 3).float().div_(255.0)
+                feats.append(model.features(x.to(device)).cpu())
+            qpos.append((mobile.qpos[i][steps] - stats["qpos_mean"]) / stats["qpos_std"])
+            actions.append(a[steps])
+            chunks.append(chunk_targets(a, chunk)[steps])
+            lengths.append(len(steps))
+        return (torch.cat(feats), torch.from_numpy(np.concatenate(qpos)).float(),
+                torch.from_numpy(np.concatenate(actions)), torch.from_numpy(np.concatenate(chunks)), lengths)
+
+    features, qpos, actions, _, lengths = encode(train_eps, 1)
+    model.set_index(features.to(device), qpos.to(device), actions.to(device), lengths)
+    val_features, val_qpos, _, val_chunks, _ = encode(val_eps, val_every)
+    errors = model.select_k(val_features.to(device), val_qpos.to(device), val_chunks.to(device))
+    print(f"VINN: {len(features)} steps in the index; k = {model.cfg.k} (validation L1 {errors[model.cfg.k]:.4f}, "
+          f"k = 1: {errors[1]:.4f})", file=sys.stderr)
+    model.train()
+    return model.cfg
 
 
 def lr_factor(cfg: TrainConfig, step: int, total: int) -> float:

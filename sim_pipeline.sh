@@ -17,6 +17,7 @@ EPISODES=${EPISODES:-30}             # demonstrations of TASK (scene seeds 0..)
 STATIC_EPISODES=${STATIC_EPISODES:-20}
 SIZE=${SIZE:-"60 80"}                # camera resolution: rendering and the backbone dominate the cost
 CAMERAS=${CAMERAS:-cam_high}         # cameras recorded and seen, e.g. "cam_high cam_left_wrist cam_right_wrist"
+POLICY=${POLICY:-act}                # act, diffusion or vinn (cotrain.py --policy)
 STEPS=${STEPS:-3000}                 # training steps
 LR_SCHEDULE=${LR_SCHEDULE:-cosine}   # constant or cosine (warm-up, then decay to zero by the last step)
 STATIC_PROB=${STATIC_PROB:-0.5}      # 0 turns co-training off
@@ -67,7 +68,7 @@ static=()
 if [ -n "$STATIC_TASK" ]; then static=(--static "$data/static" --static-prob "$STATIC_PROB"); fi
 t1=$(date +%s)
 # shellcheck disable=SC2086
-$PY cotrain.py --mobile "$data/$TASK" "${static[@]}" --policy act --preset cpu --shared-backbone \
+$PY cotrain.py --mobile "$data/$TASK" "${static[@]}" --policy "$POLICY" --preset cpu --shared-backbone \
     --cameras $CAMERAS \
     --steps "$STEPS" --lr-schedule "$LR_SCHEDULE" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
 t2=$(date +%s)
@@ -94,7 +95,7 @@ for line in open(sys.argv[1]):
         if [ -n "$DATA" ]; then
             echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
         fi
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS \
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS POLICY STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS \
                  EVAL_WORKERS; do
             printf '%s=%q ' "$v" "${!v}"
         done

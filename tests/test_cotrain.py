@@ -1,5 +1,6 @@
 """Co-training: datasets, the mixture sampler, normalization, checkpoints, resume, learning, DDP, bad input."""
 
+import dataclasses
 import json
 import os
 import platform
@@ -405,3 +406,32 @@ def test_action_normalizations_round_trip():
     for how in ("minmax", "meanstd"):
         back = cotrain.unnormalize_action(cotrain.normalize_action(a, stats, how), stats, how)
         np.testing.assert_allclose(back, a, rtol=1e-5, atol=1e-5)
+
+
+def test_vinn_trains_its_encoder_then_indexes_the_mobile_training_steps(data, tmp_path):
+    train(tiny_cfg(data, tmp_path, policy="vinn", steps=3, val_every=3, train_ratio=0.75))
+    ckpt = torch.load(tmp_path / "policy_last.ckpt", weights_only=True)
+    cfg = ckpt["config"]
+    assert ckpt["kind"] == "vinn" and 1 <= cfg["k"] <= cfg["max_k"]
+    assert cfg["index_size"] == 3 * 30  # the 3 training episodes of the mobile task, every step; no static step
+    policy = cotrain.load_policy(tmp_path / "policy_best.ckpt")
+    assert policy.kind == "vinn" and policy.chunk_size == 10
+    # a training step's own observation retrieves, with k = 1, its own next actions, in real units
+    mobile = EpisodeSet([data["mobile"]])
+    i = int(cotrain.split_episodes(len(mobile), 0.75, 0)[0][1])
+    policy.model.cfg = dataclasses.replace(policy.model.cfg, k=1)
+    for t in (0, 25):
+        images = dict(zip(mobile.cameras, mobile.images(i, t), strict=True))
+        expected = mobile.action[i][np.minimum(np.arange(t, t + 10), 29)]
+        np.testing.assert_allclose(policy.act(images, mobile.qpos[i][t]), expected, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="--train-ratio must leave at least one"):
+        train(tiny_cfg(data, tmp_path / "all", policy="vinn", steps=1, val_every=1, train_ratio=1.0))
+
+
+def test_a_checkpoint_for_other_cameras_is_named(data, tmp_path):
+    train(tiny_cfg(data, tmp_path, steps=1, val_every=1))
+    ckpt = torch.load(tmp_path / "policy_last.ckpt", weights_only=True)
+    ckpt["camera_names"] = ckpt["camera_names"][:2]  # a model for three cameras, two named
+    torch.save(ckpt, tmp_path / "cams.ckpt")
+    with pytest.raises(CheckpointError, match="cams.ckpt.*2 camera names.*3 cameras"):
+        cotrain.load_policy(tmp_path / "cams.ckpt")
