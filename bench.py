@@ -93,7 +93,7 @@ def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | 
     peak = torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else peak_rss_mb()
     return {"what": "train", "policy": policy, "preset": preset, "image_size": list(size), "batch": cfg.batch_size,
             "bf16": bf16, "channels_last": channels_last, "s_per_step": s, "samples_per_s": cfg.batch_size / s,
-            "peak_mb": peak, "params_m": sum(p.numel() for p in model.parameters()) / 1e6}
+            "peak_mb": peak, "params_m": sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6}
 
 
 @torch.inference_mode()
@@ -318,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", choices=MODES, nargs="*", default=KINDS,
                    help="what to measure (reference: the paper's shapes beside the reference code's figures)")
-    p.add_argument("--policy", default="act", choices=list(POLICIES), help="train and infer: the policy kind")
+    p.add_argument("--policy", default="act", choices=["act", "diffusion"],
+                   help="train and infer: the policy kind (VINN's query needs a built index: not here)")
     p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
     p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")

@@ -381,9 +381,10 @@ class LoadedPolicy:
             self.model = build_policy(ckpt).to(self.device).eval()
         except (RuntimeError, TypeError, KeyError) as e:
             raise CheckpointError(f"{path}: weights do not fit the {self.kind} config ({e})") from None
-        # bf16: the weights cast once (autocast would cast them again at every query)
+        # bf16: the weights cast once (autocast would cast them again at every query); a policy that keeps
+        # some tensors in fp32 (VINN's retrieval index) says so with its own cast_for_inference
         self.dtype = torch.bfloat16 if use_bf16(precision, self.device) else torch.float32
-        self.model.to(self.dtype)
+        getattr(self.model, "cast_for_inference", self.model.to)(self.dtype)
         self.camera_names = tuple(ckpt["camera_names"])
         if len(self.camera_names) != ckpt["config"].get("n_cameras", len(self.camera_names)):
             raise CheckpointError(f"{path}: {len(self.camera_names)} camera names {list(self.camera_names)} for a "
@@ -450,7 +451,8 @@ def plot_curves(log: list[dict], out: Path) -> None:
     ax[0].set_yscale("log")
     ax[0].set_xlabel("step")
     ax[0].legend()
-    terms = [k for k in (train[0] if train else {}) if k not in ("step", "loss", "static_frac", "lr", "samples_per_s")]
+    not_terms = ("step", "loss", "val_loss", "static_frac", "lr", "samples_per_s")
+    terms = [k for k in (train[0] if train else {}) if k not in not_terms]
     for key in terms:  # the loss's parts: ACT's l1 and kl, Diffusion's mse
         ax[1].plot([r["step"] for r in train], [r[key] for r in train], label=f"train {key}")
     ax[1].set_yscale("log")
@@ -470,8 +472,8 @@ def use_bf16(precision: str, device: torch.device) -> bool:
         raise ValueError(f"--precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision != "auto":
         return precision == "bf16"
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
+    if device.type == "cuda":  # bf16 tensor cores from Ampere (compute capability 8) on; older GPUs emulate it
+        return torch.cuda.get_device_capability(device)[0] >= 8
     if device.type == "cpu":
         return torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
     return False
@@ -564,6 +566,15 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         if (out / "log.jsonl").exists():
             log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines() if line.strip()]
             log = [r for r in log if r["step"] <= step]
+    augment = cfg.augment if cfg.augment is not None else getattr(model, "augment_by_default", False)
+    if hasattr(model, "set_index"):  # VINN: checked now, not after the whole training
+        if augment:
+            raise ValueError("--augment: VINN's BYOL makes its own augmented views, and its index and queries use "
+                             "the frames as recorded")
+        if not len(val_eps):
+            raise ValueError("VINN picks its k on validation episodes: --train-ratio must leave at least one out")
+        model.clear_index()  # a resumed run's old index belongs to the old encoders
+        model_cfg = model.cfg
     net = WithLoss(model)
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(net)
@@ -575,7 +586,6 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     if cfg.pretrain_steps and static is None:
         raise ValueError("--pretrain-steps needs --static data")
     static_prob = (StaticSchedule(cfg.pretrain_steps * per_step) if cfg.pretrain_steps else cfg.static_prob)
-    augment = cfg.augment if cfg.augment is not None else getattr(model, "augment_by_default", False)
     action_norm = getattr(model, "action_normalization", "meanstd")
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
                         stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, augment, cfg.qpos_noise,
@@ -684,8 +694,6 @@ def build_retrieval(model: torch.nn.Module, mobile: EpisodeSet, train_eps: np.nd
                     stats: dict, image_size: tuple[int, int], device: torch.device, val_every: int = 5):
     """VINN after its BYOL training: every step of the training episodes into the retrieval index, then k set
     by the lowest error on the validation episodes' steps (every val_every-th). Returns the updated config."""
-    if not len(val_eps):
-        raise ValueError("VINN picks its k on validation episodes: --train-ratio must leave at least one out")
     model.eval()
     chunk = model.cfg.chunk_size
 

@@ -51,7 +51,7 @@ class DiffusionConfig:
     inference_steps: int = 10  # DDIM steps at inference
     ema_power: float = 0.75  # EMA decay 1 - (1 + n)^-power after n updates
     ema_max_decay: float = 0.9999  # the EMA decay's ceiling
-    lr: float = 1e-4  # AdamW learning rate, every parameter
+    lr: float = 1e-4  # AdamW learning rate of the U-Net and the keypoint layers
     lr_backbone: float = 1e-4  # AdamW learning rate of the ResNet18 encoders
     weight_decay: float = 0.0  # AdamW weight decay
     batch_size: int = 32  # samples per training step
@@ -277,6 +277,7 @@ class DiffusionPolicy(nn.Module):
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         # float64 on the CPU, not a buffer: a cast of the model to bf16 must not round the schedule
         self.alphas_cumprod = squared_cosine_alphas_cumprod(cfg.train_steps)
+        self._schedule_on: dict[torch.device, Tensor] = {}  # float32 copies per device, made once
 
     def _check(self, images: Tensor) -> None:
         if images.dim() != 5 or images.shape[1] != self.cfg.n_cameras:
@@ -293,7 +294,9 @@ class DiffusionPolicy(nn.Module):
         cond = self.net.condition(images, batch["qpos"])
         noise = torch.randn_like(actions)
         t = torch.randint(0, self.cfg.train_steps, (B,), device=actions.device)
-        noisy = add_noise(actions, noise, t, self.alphas_cumprod)
+        if actions.device not in self._schedule_on:  # float32: MPS has no float64
+            self._schedule_on[actions.device] = self.alphas_cumprod.float().to(actions.device)
+        noisy = add_noise(actions, noise, t, self._schedule_on[actions.device])
         eps = self.net.unet(noisy.transpose(1, 2).to(cond.dtype), t, cond).transpose(1, 2).float()
         valid = ~is_pad[..., None]
         squared = torch.where(valid, (eps - noise.float()) ** 2, 0.0)

@@ -319,6 +319,9 @@ class Frames(Mapping):
             self._images[cam] = self._env.render(cam)
         return self._images[cam]
 
+    def __contains__(self, cam: object) -> bool:  # without rendering
+        return cam in self._env.camera_names
+
     def __iter__(self) -> Iterator[str]:
         return iter(self._env.camera_names)
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # A whole experiment in sim, end to end on a CPU: record demonstrations of a task (and of a static task to
-# co-train with), train ACT on them, evaluate it on unseen scenes and print the per-sub-task success table.
+# co-train with), train a policy on them (ACT unless POLICY says otherwise), evaluate it on unseen scenes and
+# print the per-sub-task success table.
 # The defaults are the main job: a mobile task co-trained with static data, sized for two CPU cores. Every
 # setting can be changed from outside, e.g. a static task alone, or another budget:
 #   TASK=transfer_cube STATIC_TASK= EPISODES=50 STEPS=12000 TRIALS=50 bash sim_pipeline.sh
@@ -70,10 +71,11 @@ t1=$(date +%s)
 # shellcheck disable=SC2086
 $PY cotrain.py --mobile "$data/$TASK" "${static[@]}" --policy "$POLICY" --preset cpu --shared-backbone \
     --cameras $CAMERAS \
-    --steps "$STEPS" --lr-schedule "$LR_SCHEDULE" --val-every 250 --seed "$SEED" --out "$OUT/act" $TRAIN_ARGS
+    --steps "$STEPS" --lr-schedule "$LR_SCHEDULE" --val-every 250 --seed "$SEED" --out "$OUT/$POLICY" $TRAIN_ARGS
 t2=$(date +%s)
 # shellcheck disable=SC2086
-$PY evaluate.py --ckpt "$OUT/act/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" --workers "$EVAL_WORKERS" \
+$PY evaluate.py --ckpt "$OUT/$POLICY/policy_last.ckpt" --sim --task "$TASK" --trials "$TRIALS" \
+    --workers "$EVAL_WORKERS" \
     --out "$OUT/eval" $EVAL_ARGS
 t3=$(date +%s)
 collect_s=$((t1 - t0))
@@ -83,20 +85,20 @@ echo "collect $(((t1 - t0) / 60)) min, train $(((t2 - t1) / 60)) min, evaluate $
 
 if [ -n "$RESULTS" ]; then
     mkdir -p "$RESULTS"
-    cp "$OUT/eval/results.md" "$OUT/eval/results.json" "$OUT/act/curves.png" "$OUT/times.json" "$RESULTS/"
+    cp "$OUT/eval/results.md" "$OUT/eval/results.json" "$OUT/$POLICY/curves.png" "$OUT/times.json" "$RESULTS/"
     # the training log, every 50th step and every validation: the curve without megabytes of rows
     $PY -c 'import json, sys
 for line in open(sys.argv[1]):
     r = json.loads(line)
     if r["step"] % 50 == 0 or "val_loss" in r:
-        print(line, end="")' "$OUT/act/log.jsonl" > "$RESULTS/log.jsonl"
+        print(line, end="")' "$OUT/$POLICY/log.jsonl" > "$RESULTS/log.jsonl"
     {
         echo "# the command that made these results, from the repository root"
         if [ -n "$DATA" ]; then
             echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
         fi
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS POLICY STEPS LR_SCHEDULE STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS \
-                 EVAL_WORKERS; do
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS POLICY STEPS LR_SCHEDULE STATIC_PROB SEED \
+                 TRIALS TRAIN_ARGS EVAL_ARGS EVAL_WORKERS; do
             printf '%s=%q ' "$v" "${!v}"
         done
         echo "bash sim_pipeline.sh"

@@ -230,13 +230,21 @@ class VINN(nn.Module):
         weights = torch.softmax(-nearest, dim=1)  # (B, k)
         return torch.einsum("bk,bkcd->bcd", weights, self.chunks(rows))
 
+    def clear_index(self) -> None:
+        self.set_index(self.index_features[:0], self.index_qpos[:0], self.index_actions[:0], [])
+        self.cfg = replace(self.cfg, k=0)
+
+    def cast_for_inference(self, dtype: torch.dtype) -> None:
+        """The encoders in `dtype`; the index stays float32, so bf16 rounds neither distances nor actions."""
+        self.encoders.to(dtype)
+
     def set_index(self, features: Tensor, qpos: Tensor, actions: Tensor, episode_lengths: list[int]) -> None:
         """Hold these demonstrated steps, episode after episode, as the retrieval index (the config records its
         size, so a checkpoint reloads)."""
         if len(features) != sum(episode_lengths) or not len(features) == len(qpos) == len(actions):
             raise ValueError(f"{len(features)} features, {len(qpos)} qpos and {len(actions)} actions for "
                              f"episodes of {sum(episode_lengths)} steps")
-        ends = np.cumsum(episode_lengths)
+        ends = np.cumsum(episode_lengths, dtype=np.int64)
         last = np.repeat(ends - 1, episode_lengths)
         self.cfg = replace(self.cfg, index_size=len(features))
         self.index_features = features.float()
@@ -244,20 +252,21 @@ class VINN(nn.Module):
         self.index_actions = actions.float()
         self.index_last = torch.as_tensor(last, dtype=torch.long, device=features.device)
 
-    def select_k(self, features: Tensor, qpos: Tensor, chunks: Tensor) -> dict[int, float]:
+    def select_k(self, features: Tensor, qpos: Tensor, chunks: Tensor, batch: int = 16) -> dict[int, float]:
         """Set k to the one whose blended chunk is nearest (mean L1) to these held-out steps' true chunks;
-        returns the error of every k tried."""
+        returns the error of every k tried. Every k in one pass per query: with e_i = exp(-(d_i - d_1)),
+        the blend of the k nearest is cumsum(e_i chunk_i) / cumsum(e_i) at k."""
         if not len(self.index_features):
             raise ValueError("select_k needs an index: call set_index first")
-        d = self.distances(features, qpos)
-        max_k = min(self.cfg.max_k, d.shape[1])
-        nearest, rows = d.topk(max_k, dim=1, largest=False)
-        candidates = self.chunks(rows)  # (B, max_k, chunk, D)
-        errors = {}
-        for k in range(1, max_k + 1):
-            weights = torch.softmax(-nearest[:, :k], dim=1)
-            blended = torch.einsum("bk,bkcd->bcd", weights, candidates[:, :k])
-            errors[k] = float((blended - chunks).abs().mean())
+        max_k = min(self.cfg.max_k, len(self.index_features))
+        total = torch.zeros(max_k, dtype=torch.float64)
+        for start in range(0, len(features), batch):
+            d = self.distances(features[start:start + batch], qpos[start:start + batch])
+            nearest, rows = d.topk(max_k, dim=1, largest=False)
+            e = torch.exp(-(nearest - nearest[:, :1]))  # (b, max_k), the nearest 1
+            blended = (e[..., None, None] * self.chunks(rows)).cumsum(1) / e.cumsum(1)[..., None, None]
+            total += (blended - chunks[start:start + batch, None]).abs().mean(dim=(2, 3)).sum(0).double().cpu()
+        errors = {k + 1: float(v) / len(features) for k, v in enumerate(total)}
         best = min(errors, key=errors.get)
         self.cfg = replace(self.cfg, k=best)
         return errors

@@ -395,6 +395,9 @@ def test_diffusion_trains_through_the_same_pipeline_and_acts_in_real_units(data,
     s = policy.stats
     assert chunk.shape == (8, 16)
     assert np.all(chunk >= s["action_min"] - 1e-5) and np.all(chunk <= s["action_max"] + 1e-5)
+    bf16 = cotrain.load_policy(tmp_path / "policy_last.ckpt", precision="bf16")  # weights cast, same seeded noise
+    spread = (s["action_max"] - s["action_min"]).min()
+    assert np.abs(bf16.act(images, np.zeros(14, np.float32)) - chunk).max() < 0.1 * spread
 
 
 def test_action_normalizations_round_trip():
@@ -424,6 +427,14 @@ def test_vinn_trains_its_encoder_then_indexes_the_mobile_training_steps(data, tm
         images = dict(zip(mobile.cameras, mobile.images(i, t), strict=True))
         expected = mobile.action[i][np.minimum(np.arange(t, t + 10), 29)]
         np.testing.assert_allclose(policy.act(images, mobile.qpos[i][t]), expected, rtol=1e-4, atol=1e-4)
+    # bf16 runs the encoders in bf16 and keeps the index in float32: the retrieved chunk is still exact
+    bf16 = cotrain.load_policy(tmp_path / "policy_best.ckpt", precision="bf16")
+    assert bf16.model.index_actions.dtype == torch.float32
+    assert next(bf16.model.encoders.parameters()).dtype == torch.bfloat16
+    bf16.model.cfg = dataclasses.replace(bf16.model.cfg, k=1)
+    images = dict(zip(mobile.cameras, mobile.images(i, 25), strict=True))
+    expected = mobile.action[i][np.minimum(np.arange(25, 35), 29)]
+    np.testing.assert_allclose(bf16.act(images, mobile.qpos[i][25]), expected, rtol=1e-4, atol=1e-4)
     with pytest.raises(ValueError, match="--train-ratio must leave at least one"):
         train(tiny_cfg(data, tmp_path / "all", policy="vinn", steps=1, val_every=1, train_ratio=1.0))
 

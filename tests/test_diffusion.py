@@ -1,12 +1,9 @@
 """Diffusion Policy: the noise schedule, DDPM's forward process and DDIM's update on hand-computed numbers, the
 EMA of the weights, the U-Net's shapes, and a tiny model that learns two demonstrations' chunks."""
 
-import math
-
 import pytest
 import torch
 
-import diffusion
 from diffusion import DiffusionPolicy, add_noise, ddim_step, ddim_timesteps, make_config, squared_cosine_alphas_cumprod
 
 
@@ -74,7 +71,14 @@ def test_the_ema_copies_first_then_follows_with_a_rising_decay_and_is_what_acts(
     # the optimizer trains the net alone
     trained = {id(p) for group in policy.param_groups() for p in group["params"]}
     assert trained == {id(p) for p in weights}
-    assert min(1 - (1 + 10**6) ** -0.75, 0.9999) == 0.9999  # the ceiling, reached late
+    # late in training the decay stops at its ceiling, 0.9999 (1 - (1 + 10^6)^-0.75 would be 0.99997)
+    policy.ema_updates.fill_(10**6)
+    before = next(policy.ema.parameters()).detach().clone()
+    with torch.no_grad():
+        for p in weights:
+            p.fill_(1.0)
+    policy.after_step()
+    torch.testing.assert_close(next(policy.ema.parameters()), 0.9999 * before + 0.0001 * 1.0)
 
 
 def test_shapes_padding_and_bad_input():
@@ -149,4 +153,18 @@ def test_the_schedule_survives_a_cast_to_bf16():
     assert policy.alphas_cumprod.dtype == torch.float64
     chunk = policy.predict(torch.rand(1, 1, 3, 24, 32, dtype=torch.bfloat16), torch.zeros(1, 14, dtype=torch.bfloat16))
     assert chunk.dtype == torch.float32 and torch.isfinite(chunk).all()
-    assert math.isclose(diffusion.PRESETS["paper"].ema_power, 0.75)
+
+
+def test_the_unet_halves_the_chunk_and_joins_each_skip_on_the_way_up():
+    cfg = make_config("cpu")  # channels 64, 128, 256
+    unet = DiffusionPolicy(cfg).net.unet
+    assert [type(d[2]).__name__ for d in unet.down] == ["Conv1d", "Conv1d", "Identity"]  # 64 -> 32 -> 16
+    # up: the 256-channel state joined with the deepest skip (256), then 128 with the 128 one; the first
+    # resolution's skip is not used
+    assert [u[0].block1.conv.in_channels for u in unet.up] == [512, 256]
+    assert [u[1].block2.conv.out_channels for u in unet.up] == [128, 64]
+    seen = []
+    for u in unet.up:
+        u[0].register_forward_pre_hook(lambda m, args: seen.append(tuple(args[0].shape[1:])))
+    out = unet(torch.randn(2, 16, 64), torch.tensor([3, 7]), torch.randn(2, unet.down[0][0].film[1].in_features - 64))
+    assert out.shape == (2, 16, 64) and seen == [(512, 16), (256, 32)]

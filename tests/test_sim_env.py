@@ -135,7 +135,8 @@ def test_lazy_images_are_the_eager_ones_rendered_only_when_read():
     lazy.render = lambda cam: renders.append((lazy.t, cam)) or render(cam)
     try:
         a, b = eager.reset(seed=3), lazy.reset(seed=3)
-        assert set(b["images"]) == set(a["images"]) and len(b["images"]) == 3 and renders == []  # keys: no render
+        assert set(b["images"]) == set(a["images"]) and len(b["images"]) == 3  # keys, no render
+        assert "cam_high" in b["images"] and "cam_low" not in b["images"] and renders == []
         for t in range(12):
             action = eager.expert()
             np.testing.assert_array_equal(action, lazy.expert())
