@@ -254,7 +254,7 @@ def run_one(args) -> dict:
     if args.allocator == "keep":  # as cotrain.py does at the start of training
         keep_freed_memory()
     bf16 = use_bf16(args.precision, device)
-    channels_last = args.layout == "channels_last"
+    channels_last = args.layout == "channels_last" or (args.layout == "auto" and args.one == "infer")
     if args.one == "train":
         return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, bf16, args.batch_size,
                            channels_last, args.policy)
@@ -338,8 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--precision", default="auto", choices=PRECISIONS,
                    help="train and infer: bf16 autocast or fp32; auto as cotrain.py (default: %(default)s)")
     p.add_argument("--bf16", dest="precision", action="store_const", const="bf16", help="--precision bf16")
-    p.add_argument("--layout", default="channels_last", choices=["channels_last", "contiguous"],
-                   help="train and infer: the backbone's memory format (default: %(default)s, as cotrain.py)")
+    p.add_argument("--layout", default="auto", choices=["auto", "channels_last", "contiguous"],
+                   help="the backbones' memory format; auto: as the project runs them, contiguous to train "
+                        "(cotrain.py) and channels_last to infer (cotrain.LoadedPolicy) (default: %(default)s)")
     p.add_argument("--allocator", default="keep", choices=["keep", "default"],
                    help="keep: glibc keeps freed memory, as cotrain.py sets it; default: glibc's own "
                         "(default: %(default)s)")

@@ -44,7 +44,7 @@ from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, write_mp4
 from robot import BASE_DELAY as ROBOT_BASE_DELAY
 from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
 from sim_env import BASE_DELAY as SIM_BASE_DELAY
-from sim_env import DEMONSTRATED_PARK, TASKS, SimEnv, park_offset
+from sim_env import DEMONSTRATED_PARK, TASKS, SimEnv, demonstrated_park, park_offset
 
 
 @dataclass
@@ -70,8 +70,10 @@ class Config:
     device: str = "cpu"                     # where the policy runs (cpu, cuda, mps)
     precision: str = "fp32"                 # the policy's arithmetic: fp32, bf16 (weights cast once), or auto:
                                             # bf16 where the hardware computes it natively
-    workers: int = 1                        # sim: trials run in this many processes at once, the cores shared
-                                            # among them; each trial's outcome is the same as with one
+    workers: int = 1                        # sim: trials run in this many processes at once
+    threads: int = 1                        # sim: torch threads of the policy in each trial process; the same in
+                                            # every process, so a seed's outcome does not depend on --workers
+                                            # (a convolution's rounding depends on its thread count)
     warmup: int = 3                         # untimed policy queries before the trials (first calls pay for setup)
     background: bool = True                 # robot: run the policy off the 50 Hz loop, in a worker thread
     query_lead: int | None = None           # robot, background: steps a query is issued early; None: from the
@@ -365,7 +367,8 @@ def query_lead(latencies: Sequence[float], dt: float = DT) -> int:
 
 
 def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int, max_steps: int,
-                 timing: Timing, record: dict | None = None) -> Iterator[dict]:
+                 timing: Timing, record: dict | None = None,
+                 park_bounds: Sequence[float] = DEMONSTRATED_PARK) -> Iterator[dict]:
     """One closed-loop trial: yields the first observation and the one after each step, until success.
     With `record`, a mobile task's trial adds to it where the base stopped (park_record) once it ends."""
     obs = env.reset(seed=seed)
@@ -383,17 +386,19 @@ def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int
             yield obs
     finally:
         if goal is not None:
-            record["park"] = park_record(goal, track)
+            record["park"] = park_record(goal, track, park_bounds)
 
 
 # a stop: over the next 0.5 s the base moves less than 5 mm and turns less than 0.01 rad (not a turn on the spot)
 PARK_SETTLE_STEPS, PARK_SETTLE_M, PARK_SETTLE_RAD = 25, 0.005, 0.01
 
 
-def park_record(goal: tuple[float, float, float], track: Sequence[tuple[np.ndarray, int]]) -> dict:
+def park_record(goal: tuple[float, float, float], track: Sequence[tuple[np.ndarray, int]],
+                bounds: Sequence[float] = DEMONSTRATED_PARK) -> dict:
     """Where the base stopped once the navigate stage was done, relative to the square goal the expert parks
-    near: (along, across, yaw) in m and rad, and whether that lies within the range of the demonstrations'
-    stops (sim_env.DEMONSTRATED_PARK). A policy that stops outside it reaches from where no demonstration did."""
+    near: (along, across, yaw) in m and rad, and whether that lies within `bounds`, the range of the
+    demonstrations' stops (sim_env.demonstrated_park). A policy that stops outside it reaches from where no
+    demonstration did."""
     done = [t for t, (_, stage) in enumerate(track) if stage >= 1]
     if not done:
         return {"navigated": False}
@@ -404,12 +409,12 @@ def park_record(goal: tuple[float, float, float], track: Sequence[tuple[np.ndarr
     if stop is None:  # still creeping when the trial ended: no stop to measure
         return {"navigated": True, "settled": False}
     along, across, yaw = park_offset(goal, poses[stop])
-    inside = all(abs(v) <= bound for v, bound in zip((along, across, yaw), DEMONSTRATED_PARK, strict=True))
+    inside = all(abs(v) <= bound for v, bound in zip((along, across, yaw), bounds, strict=True))
     return {"navigated": True, "settled": True, "step": stop, "along_m": round(float(along), 4),
             "across_m": round(float(across), 4), "yaw_rad": round(float(yaw), 4), "inside_demonstrated": inside}
 
 
-def parking_summary(records: Sequence[dict]) -> dict | None:
+def parking_summary(records: Sequence[dict], bounds: Sequence[float] = DEMONSTRATED_PARK) -> dict | None:
     """Over the trials whose base settled after navigating: the stops' error quantiles, how many lie inside
     the demonstrated range, and the next stage's success from stops inside and outside it."""
     stops = [r for r in records if r.get("park", {}).get("settled")]
@@ -418,8 +423,7 @@ def parking_summary(records: Sequence[dict]) -> dict | None:
         return None
     summary: dict = {"stops": len(stops), "unsettled": unsettled,
                      "inside_demonstrated": sum(r["park"]["inside_demonstrated"] for r in stops),
-                     "demonstrated_bounds": dict(zip(("along_m", "across_m", "yaw_rad"), DEMONSTRATED_PARK,
-                                                     strict=True))}
+                     "demonstrated_bounds": dict(zip(("along_m", "across_m", "yaw_rad"), bounds, strict=True))}
     for key in ("along_m", "across_m", "yaw_rad"):
         values = np.abs([r["park"][key] for r in stops])
         summary[key] = {"median": float(np.median(values)), "p90": float(np.percentile(values, 90)),
@@ -599,6 +603,13 @@ def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]]) -> list[
     return records
 
 
+def park_bounds(policy: Policy) -> tuple[float, float, float]:
+    """The range of the policy's demonstrations' stops: from the parking-error bound they were recorded with,
+    where its checkpoint states one, else the sim's default."""
+    bound = getattr(policy, "park_error", None)
+    return demonstrated_park(bound) if bound else DEMONSTRATED_PARK
+
+
 class SimTrials:
     """One process's share of a sim evaluation: the policy, its executor and a sim env, warmed up.
 
@@ -606,13 +617,18 @@ class SimTrials:
     outcome does not depend on which process ran it or what ran before it there."""
 
     def __init__(self, policy: Policy, cfg: Config, warmup_seed: int):
+        import torch
+
         self.policy, self.cfg = policy, cfg
+        self._threads = torch.get_num_threads()  # given back at close()
+        torch.set_num_threads(cfg.threads)
         self.executor = make_executor(policy, cfg)
         # cameras rendered only for the queries and videos that read them
         self.env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names),
                           lazy_images=True)
         self.max_steps = cfg.max_steps or self.env.episode_len
         self.mobile = self.env.task.layout == "mobile"
+        self.park_bounds = park_bounds(policy)
         obs = self.env.reset(seed=warmup_seed)
         for _ in range(cfg.warmup):
             self.policy.act(obs["images"], obs["qpos"])
@@ -621,21 +637,21 @@ class SimTrials:
     def trial(self, i: int, seed: int) -> tuple[dict, Iterator[dict]]:
         info = {"seed": seed}
         return info, policy_trial(self.env, self.policy, self.executor, seed, self.max_steps, self.timing,
-                                  info if self.mobile else None)
+                                  info if self.mobile else None, self.park_bounds)
 
     def close(self) -> None:
+        import torch
+
         self.env.close()
+        torch.set_num_threads(self._threads)
 
 
 _worker: SimTrials | None = None  # a trial worker process's own
 
 
-def _start_worker(cfg: Config, threads: int, warmup_seed: int) -> None:
-    import torch
-
+def _start_worker(cfg: Config, warmup_seed: int) -> None:
     from cotrain import load_policy
     global _worker
-    torch.set_num_threads(threads)
     _worker = SimTrials(load_policy(cfg.ckpt, cfg.device, cfg.precision), cfg, warmup_seed)
 
 
@@ -649,18 +665,15 @@ def _worker_trial(i: int, seed: int) -> tuple[dict, list[float], list[float]]:
 
 
 def _run_parallel(cfg: Config, seeds: list[int]) -> tuple[list[dict], Timing]:
-    """The trials in cfg.workers processes at once, each with its share of the cores; records in seed order.
+    """The trials in cfg.workers processes at once, each loading the policy from cfg.ckpt; records in seed order.
     Processes are spawned, not forked: a fork of a process whose torch thread pool has run can hang."""
     import multiprocessing
 
-    import torch
-
     if not cfg.ckpt:
         raise ConfigError("--workers above 1 needs --ckpt: each worker process loads the policy from its file")
-    threads = max(1, torch.get_num_threads() // cfg.workers)
     records, timing = [], Timing()
     with ProcessPoolExecutor(cfg.workers, multiprocessing.get_context("spawn"), initializer=_start_worker,
-                             initargs=(cfg, threads, seeds[0])) as pool:
+                             initargs=(cfg, seeds[0])) as pool:
         futures = [pool.submit(_worker_trial, i, seed) for i, seed in enumerate(seeds)]
         bar = tqdm(as_completed(futures), total=len(futures), desc=f"{cfg.task} ({cfg.workers} workers)",
                    unit="trial")
@@ -710,7 +723,7 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
     skipped = [] if cfg.training_seeds else sorted(s for s in policy.data_seeds if cfg.seed <= s <= seeds[-1])
     results = {"mode": "policy", **_policy_info(cfg, policy, executor, max_steps),
                "seeds": seeds, "skipped_training_seeds": skipped, "training_seeds": cfg.training_seeds}
-    return _finish(results, records, task.stages, timing, cfg.out_dir)
+    return _finish(results, records, task.stages, timing, cfg.out_dir, park_bounds(policy))
 
 
 def replay_noise_seeds(cfg: Config) -> list[int | None]:
@@ -761,12 +774,13 @@ def replay_episode(cfg: Config) -> dict:
     return _finish(results, records, stage_names, timing, cfg.out_dir)
 
 
-def _finish(results: dict, records: list[dict], stage_names: Sequence[str], timing: Timing, out: Path) -> dict:
+def _finish(results: dict, records: list[dict], stage_names: Sequence[str], timing: Timing, out: Path,
+            park_bounds: Sequence[float] = DEMONSTRATED_PARK) -> dict:
     """Add the records, the stage table and timing to the results, and write results.json and results.md."""
     table = success_table(records, stage_names)
     results.update({"trials": records, "stages": table["stages"], "whole_task": table["whole_task"],
                     "mean_length": float(np.mean([r["length"] for r in records])), **timing.summary()})
-    parking = parking_summary(records)
+    parking = parking_summary(records, park_bounds)
     if parking is not None:
         results["parking"] = parking
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
@@ -898,8 +912,11 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                    help="the policy's arithmetic: bf16 casts its weights once; auto: bf16 where the hardware "
                         "computes it natively (default: %(default)s)")
     p.add_argument("--workers", type=int, default=d.workers, metavar="N",
-                   help="sim: run trials in N processes at once, the cores shared among them; the same outcome "
-                        "per seed as with one (default: %(default)s)")
+                   help="sim: run trials in N processes at once; the same outcome per seed as with one "
+                        "(default: %(default)s)")
+    p.add_argument("--threads", type=int, default=d.threads, metavar="N",
+                   help="sim: torch threads of the policy in each trial process, the same whatever --workers, so "
+                        "that a seed's outcome does not depend on it (default: %(default)s)")
     p.add_argument("--warmup", type=int, default=d.warmup, help="untimed policy queries first "
                                                                 "(default: %(default)s)")
     p.add_argument("--blocking-queries", dest="background", action="store_false",
@@ -924,7 +941,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     if args.robot and args.training_seeds:
         p.error("--training-seeds names sim scenes; on the robot there are none")
     for name, low in (("trials", 1), ("max_steps", 1), ("videos", 0), ("warmup", 0), ("base_delay", 0),
-                      ("query_lead", 0), ("workers", 1)):
+                      ("query_lead", 0), ("workers", 1), ("threads", 1)):
         value = getattr(args, name)
         if value is not None and value < low:
             p.error(f"--{name.replace('_', '-')} must be at least {low}, got {value}")

@@ -334,9 +334,11 @@ class SimEnv:
 
     def __init__(self, task: str, image_size: tuple[int, int] = (120, 160),
                  cameras: tuple[str, ...] | None = CAMERA_NAMES, base: BaseModel | None = None,
-                 gui: bool = False, lazy_images: bool = False):
+                 gui: bool = False, lazy_images: bool = False, park_error: Sequence[float] | None = None):
         """lazy_images: render each camera only when an observation's image is read (a rollout of a chunked
-        policy reads them once a chunk), which must then be before the next step or reset."""
+        policy reads them once a chunk), which must then be before the next step or reset.
+        park_error: how far off its goal a mobile task's expert parks, at most (m along, m across, rad);
+        None: PARK_ERROR."""
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
         self.task = TASKS[task]()
@@ -347,6 +349,9 @@ class SimEnv:
                 raise ValueError(f"unknown camera {cam!r}: expected some of {CAMERA_NAMES + ('cam_low',)}")
         self.image_size = tuple(image_size)
         self.lazy_images = lazy_images
+        self.park_bound = tuple(float(v) for v in (PARK_ERROR if park_error is None else park_error))
+        if len(self.park_bound) != 3 or min(self.park_bound) < 0:
+            raise ValueError(f"park_error must be 3 values >= 0 (m along, m across, rad), got {park_error}")
         self.base_model = base or BaseModel()
         self.dt = DT
         self.episode_len = self.task.episode_len
@@ -821,12 +826,19 @@ PARK_ERROR = (0.02, 0.04, 0.06)
 # The drive controller stops near, not at, its goal (within 4 mm along, 7 mm across and 0.01 rad of it over
 # 20 expert scenes): the demonstrations' stops lie within PARK_ERROR widened by this, the yardstick for a policy's.
 PARK_TOLERANCE = (0.01, 0.01, 0.01)
-DEMONSTRATED_PARK = tuple(e + t for e, t in zip(PARK_ERROR, PARK_TOLERANCE, strict=True))
 
 
-def park_error(rng: np.random.Generator) -> np.ndarray:
-    """This scene's parking error, uniform within PARK_ERROR; drawn last in a build, so the scene is unchanged."""
-    return rng.uniform(-1.0, 1.0, 3) * PARK_ERROR
+def demonstrated_park(bound: Sequence[float] = PARK_ERROR) -> tuple[float, float, float]:
+    """How far off the square goal demonstrations recorded with this parking-error bound stop, at most."""
+    return tuple(float(e) + t for e, t in zip(bound, PARK_TOLERANCE, strict=True))
+
+
+DEMONSTRATED_PARK = demonstrated_park()
+
+
+def park_error(rng: np.random.Generator, bound: Sequence[float] = PARK_ERROR) -> np.ndarray:
+    """This scene's parking error, uniform within bound; drawn last in a build, so the scene is unchanged."""
+    return rng.uniform(-1.0, 1.0, 3) * np.asarray(bound, dtype=float)
 
 
 def _parked(goal: tuple[float, float, float], error: np.ndarray) -> tuple[float, float, float]:
@@ -1070,7 +1082,7 @@ class MobileHandover(Task):
         pw = (self.T_table @ [*self.pad_xy, 0, 1])[:3]
         self.pad = env.add_box([0.04, 0.04, 0.0015], [pw[0], pw[1], h + 0.0015], tyaw, color=(0.1, 0.7, 0.2, 1))
         pb.setCollisionFilterGroupMask(self.pad, -1, 0, 0, physicsClientId=env.client)  # a mark, not an obstacle
-        self.park_error = park_error(rng)
+        self.park_error = park_error(rng, env.park_bound)
 
     def _cube_in(self, env: SimEnv, T: np.ndarray) -> np.ndarray:
         """The cube's position in the frame T."""
@@ -1180,7 +1192,7 @@ class OpenDrawer(Task):
         pb.setJointMotorControl2(self.cabinet, 0, pb.VELOCITY_CONTROL, targetVelocity=0, force=self.friction,
                                  physicsClientId=c)
         self.T_cab = _planar(cx, cy, cyaw)
-        self.park_error = park_error(rng)
+        self.park_error = park_error(rng, env.park_bound)
 
     def opening(self, env) -> float:
         return pb.getJointState(self.cabinet, 0, physicsClientId=env.client)[0]

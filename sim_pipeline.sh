@@ -18,6 +18,8 @@ EPISODES=${EPISODES:-30}             # demonstrations of TASK (scene seeds 0..)
 STATIC_EPISODES=${STATIC_EPISODES:-20}
 SIZE=${SIZE:-"60 80"}                # camera resolution: rendering and the backbone dominate the cost
 CAMERAS=${CAMERAS:-cam_high}         # cameras recorded and seen, e.g. "cam_high cam_left_wrist cam_right_wrist"
+PARK_ERROR=${PARK_ERROR:-}           # a mobile TASK's expert parks off its goal by up to this (m along, m across,
+                                     # rad), e.g. "0.02 0.08 0.10"; empty: sim_env.PARK_ERROR
 POLICY=${POLICY:-act}                # act, diffusion or vinn (cotrain.py --policy)
 STEPS=${STEPS:-3000}                 # training steps
 LR_SCHEDULE=${LR_SCHEDULE:-cosine}   # constant or cosine (warm-up, then decay to zero by the last step)
@@ -58,7 +60,7 @@ t0=$(date +%s)
 if [ -z "$DATA" ]; then
     # shellcheck disable=SC2086
     $PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$data/$TASK" --image-size $SIZE \
-        --cameras $CAMERAS
+        --cameras $CAMERAS ${PARK_ERROR:+--park-error $PARK_ERROR}
     if [ -n "$STATIC_TASK" ]; then
         # shellcheck disable=SC2086
         $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$data/static" \
@@ -97,8 +99,8 @@ for line in open(sys.argv[1]):
         if [ -n "$DATA" ]; then
             echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
         fi
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS POLICY STEPS LR_SCHEDULE STATIC_PROB SEED \
-                 TRIALS TRAIN_ARGS EVAL_ARGS EVAL_WORKERS; do
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS PARK_ERROR POLICY STEPS LR_SCHEDULE \
+                 STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS EVAL_WORKERS; do
             printf '%s=%q ' "$v" "${!v}"
         done
         echo "bash sim_pipeline.sh"

@@ -58,6 +58,8 @@ class Config:
     seed: int = 0                             # sim: attempt i uses scene seed seed + i
     image_size: tuple[int, int] = (120, 160)  # sim camera resolution (H, W); rendering dominates the cost
     cameras: tuple[str, ...] = CAMERA_NAMES   # sim: cameras to render and record (fewer record faster)
+    park_error: tuple[float, float, float] | None = None  # sim, mobile task: how far off its goal the expert
+                                              # parks, at most (m along, m across, rad); None: sim_env.PARK_ERROR
     raw: bool = False                         # store raw frames instead of compressed ones
     image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
                                               # sim, whose small renders JPEG blurs, jpeg on the robot
@@ -274,7 +276,8 @@ def record_sim(cfg: Config) -> int:
     """Record the scripted expert (or, with cfg.leaders, the real leaders) in sim; exit status 0 once
     cfg.episodes successful episodes are written."""
     try:
-        env = SimEnv(cfg.task, image_size=tuple(cfg.image_size), cameras=tuple(cfg.cameras))
+        env = SimEnv(cfg.task, image_size=tuple(cfg.image_size), cameras=tuple(cfg.cameras),
+                     park_error=cfg.park_error)
     except ValueError as e:  # an unknown task: SimEnv's message names it and lists the valid ones
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -282,6 +285,8 @@ def record_sim(cfg: Config) -> int:
         if not prepare_out(cfg):
             return 1
         attrs = {"task": cfg.task, "layout": env.layout, "base_label": cfg.base_label}
+        if env.layout == "mobile":  # the yardstick for a policy's stops (evaluate.py's parking record)
+            attrs["park_error"] = list(env.park_bound)
         label = measured_base if cfg.base_label == "measured" else None
         steps = cfg.episode_len or env.episode_len
         if cfg.leaders:
@@ -460,6 +465,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                    help="sim camera resolution (default: %(default)s)")
     p.add_argument("--cameras", nargs="+", choices=CAMERA_NAMES, default=d.cameras, metavar="CAM",
                    help="sim: cameras to render and record, fewer record faster (default: %(default)s)")
+    p.add_argument("--park-error", type=float, nargs=3, default=d.park_error, metavar=("ALONG", "ACROSS", "YAW"),
+                   help="sim, mobile task: how far off its goal the expert parks, at most, drawn per scene (m, m, "
+                        "rad; default: sim_env.PARK_ERROR)")
     p.add_argument("--raw", action="store_true", help="store raw frames instead of compressed ones")
     p.add_argument("--image-codec", choices=("jpeg", "png"), default=d.image_codec,
                    help="how frames are compressed: jpeg (quality 50, as ALOHA) or png (lossless) (default: png in "
@@ -488,9 +496,13 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
         p.error("--leaders drives the sim; add --sim (on the robot the leaders always drive)")
     if args.sim and (args.replay or args.sleep):
         p.error("--replay and --sleep act on the robot; for open-loop replay in sim use evaluate.py --replay")
+    if args.park_error is not None and (not args.sim or min(args.park_error) < 0):
+        p.error(f"--park-error is 3 values >= 0 for the sim's expert, got {args.park_error}")
     if tuple(args.cameras) != d.cameras and not args.sim:
         p.error("--cameras picks the sim's cameras; the robot records the cameras its configuration names")
     args.image_size, args.cameras = tuple(args.image_size), tuple(args.cameras)
+    if args.park_error is not None:
+        args.park_error = tuple(args.park_error)
     return Config(**vars(args))
 
 

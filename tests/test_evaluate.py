@@ -426,6 +426,18 @@ def test_trials_in_parallel_processes_give_each_seed_the_outcome_it_has_in_one(t
         assert np.array_equal(video_frames(tmp_path / "parallel" / video.name), frames), video.name
 
 
+def test_the_parking_yardstick_follows_the_demonstrations_parking_error(tmp_path):
+    class Recorded:
+        park_error = (0.02, 0.08, 0.1)
+
+    assert evaluate.park_bounds(Recorded()) == pytest.approx((0.03, 0.09, 0.11))
+    assert evaluate.park_bounds(FakePolicy()) == sim_env.DEMONSTRATED_PARK  # none stated: the sim's default
+    goal = (0.0, 0.0, 0.0)
+    track = [(np.array([0.0, 0.06, 0.0]), 1)] * 40  # stopped 6 cm to the side
+    assert not evaluate.park_record(goal, track)["inside_demonstrated"]
+    assert evaluate.park_record(goal, track, evaluate.park_bounds(Recorded()))["inside_demonstrated"]
+
+
 def test_parallel_trials_need_a_checkpoint_file(policy, tmp_path):
     cfg = Config(sim=True, task="transfer_cube", trials=2, workers=2, videos=0, out=str(tmp_path))
     with pytest.raises(robot.ConfigError, match="--workers above 1 needs --ckpt"):

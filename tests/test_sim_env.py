@@ -127,6 +127,22 @@ def test_observation_layout_and_cameras():
         env.close()
 
 
+def test_a_wider_parking_error_scales_the_same_draws_and_leaves_the_scene():
+    default, wide = SimEnv("open_drawer", cameras=()), SimEnv("open_drawer", cameras=(), park_error=(0.02, 0.08, 0.1))
+    try:
+        for seed in (0, 4):
+            a, b = default.reset(seed=seed), wide.reset(seed=seed)
+            np.testing.assert_array_equal(a["qpos"], b["qpos"])  # the scene is drawn first, the error last
+            np.testing.assert_allclose(wide.task.park_error / (0.02, 0.08, 0.1),
+                                       default.task.park_error / sim_env.PARK_ERROR, rtol=1e-12)
+        assert sim_env.demonstrated_park((0.02, 0.08, 0.1)) == pytest.approx((0.03, 0.09, 0.11))
+        with pytest.raises(ValueError, match="park_error must be 3 values >= 0"):
+            SimEnv("open_drawer", cameras=(), park_error=(0.02, -0.1, 0.1))
+    finally:
+        default.close()
+        wide.close()
+
+
 def test_lazy_images_are_the_eager_ones_rendered_only_when_read():
     eager, lazy = SimEnv("open_drawer", image_size=(24, 32)), SimEnv("open_drawer", image_size=(24, 32),
                                                                       lazy_images=True)
