@@ -396,8 +396,8 @@ def test_diffusion_trains_through_the_same_pipeline_and_acts_in_real_units(data,
     assert chunk.shape == (8, 16)
     assert np.all(chunk >= s["action_min"] - 1e-5) and np.all(chunk <= s["action_max"] + 1e-5)
     bf16 = cotrain.load_policy(tmp_path / "policy_last.ckpt", precision="bf16")  # weights cast, same seeded noise
-    spread = (s["action_max"] - s["action_min"]).min()
-    assert np.abs(bf16.act(images, np.zeros(14, np.float32)) - chunk).max() < 0.1 * spread
+    error = np.abs(bf16.act(images, np.zeros(14, np.float32)) - chunk) / (s["action_max"] - s["action_min"])
+    assert error.max() < 0.05, error.max(axis=0)  # a few hundredths of each action's demonstrated range
 
 
 def test_action_normalizations_round_trip():
