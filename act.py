@@ -85,15 +85,22 @@ PRESETS: dict[str, ACTConfig] = {
 }
 
 
-def make_config(preset: str, **overrides) -> ACTConfig:
-    """A copy of a preset with some fields changed; names are checked so a typo fails loudly."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown ACT preset {preset!r}; valid presets: {', '.join(PRESETS)}")
-    names = [f.name for f in fields(ACTConfig)]
+def from_preset(presets: dict, kind: str, preset: str, overrides: dict):
+    """A copy of presets[preset] with some fields changed; names are checked so a typo fails loudly.
+    Shared by every policy's make_config (kind names the policy in the messages)."""
+    if preset not in presets:
+        raise ValueError(f"unknown {kind} preset {preset!r}; valid presets: {', '.join(presets)}")
+    cls = type(presets[preset])
+    names = [f.name for f in fields(cls)]
     unknown = sorted(set(overrides) - set(names))
     if unknown:
-        raise ValueError(f"unknown ACTConfig field(s) {', '.join(unknown)}; valid fields: {', '.join(names)}")
-    return replace(PRESETS[preset], **overrides)
+        raise ValueError(f"unknown {cls.__name__} field(s) {', '.join(unknown)}; valid fields: {', '.join(names)}")
+    return replace(presets[preset], **overrides)
+
+
+def make_config(preset: str, **overrides) -> ACTConfig:
+    """A copy of a preset with some fields changed; names are checked so a typo fails loudly."""
+    return from_preset(PRESETS, "ACT", preset, overrides)
 
 
 # ---------------------------------------------------------------------------------------------------------------

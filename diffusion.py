@@ -23,13 +23,13 @@ its scheduler. Images are not ImageNet-normalized (the encoders train from scrat
 
 import copy
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from act import BACKBONE_CHANNELS, ResNet18, sinusoid
+from act import BACKBONE_CHANNELS, ResNet18, from_preset, sinusoid
 
 
 @dataclass
@@ -85,17 +85,11 @@ PRESETS: dict[str, DiffusionConfig] = {
 
 def make_config(preset: str, **overrides) -> DiffusionConfig:
     """A copy of a preset with some fields changed; names are checked so a typo fails loudly."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown Diffusion preset {preset!r}; valid presets: {', '.join(PRESETS)}")
-    names = [f.name for f in fields(DiffusionConfig)]
     norm = overrides.pop("backbone_norm", "group_norm")
     if norm != "group_norm":
         raise ValueError(f"backbone_norm {norm!r}: Diffusion Policy's encoders always use group norm (they train "
                          "from scratch)")
-    unknown = sorted(set(overrides) - set(names))
-    if unknown:
-        raise ValueError(f"unknown DiffusionConfig field(s) {', '.join(unknown)}; valid fields: {', '.join(names)}")
-    return replace(PRESETS[preset], **overrides)
+    return from_preset(PRESETS, "Diffusion", preset, overrides)
 
 
 # ---------------------------------------------------------------------------------------------------------------

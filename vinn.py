@@ -19,14 +19,14 @@ alone (its actions are the only ones to retrieve). qpos and actions are in cotra
 """
 
 import copy
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from act import BACKBONE_CHANNELS, ResNet18
+from act import BACKBONE_CHANNELS, ResNet18, from_preset
 
 
 @dataclass
@@ -72,16 +72,10 @@ PRESETS: dict[str, VINNConfig] = {
 
 def make_config(preset: str, **overrides) -> VINNConfig:
     """A copy of a preset with some fields changed; names are checked so a typo fails loudly."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown VINN preset {preset!r}; valid presets: {', '.join(PRESETS)}")
     norm = overrides.pop("backbone_norm", "group_norm")
     if norm != "group_norm":
         raise ValueError(f"backbone_norm {norm!r}: VINN's encoders always use group norm (they train from scratch)")
-    names = [f.name for f in fields(VINNConfig)]
-    unknown = sorted(set(overrides) - set(names))
-    if unknown:
-        raise ValueError(f"unknown VINNConfig field(s) {', '.join(unknown)}; valid fields: {', '.join(names)}")
-    return replace(PRESETS[preset], **overrides)
+    return from_preset(PRESETS, "VINN", preset, overrides)
 
 
 # ---------------------------------------------------------------------------------------------------------------
