@@ -123,8 +123,11 @@ class EpisodeSet:
                 self.action.append(action)
                 self.seeds.append(ep.attrs.get("seed"))
                 self.tasks.append(ep.attrs.get("task"))
-                bound = ep.attrs.get("park_error")  # sim, mobile task: the expert's parking-error bound
-                self.park_errors.append(None if bound is None else tuple(float(v) for v in bound))
+                # sim, mobile task: how far off square the expert's arms started reaching, at most: its
+                # parking-error bound, widened by the push off its stop where there was one
+                bound, push = ep.attrs.get("park_error"), ep.attrs.get("park_push", (0.0, 0.0, 0.0))
+                self.park_errors.append(None if bound is None else
+                                        tuple(float(b) + float(p) for b, p in zip(bound, push, strict=True)))
         if self.partial:
             print(f"skipping {len(self.partial)} partial episodes (cut short by a fault): "
                   + ", ".join(str(p) for p in self.partial), file=sys.stderr)

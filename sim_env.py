@@ -334,11 +334,14 @@ class SimEnv:
 
     def __init__(self, task: str, image_size: tuple[int, int] = (120, 160),
                  cameras: tuple[str, ...] | None = CAMERA_NAMES, base: BaseModel | None = None,
-                 gui: bool = False, lazy_images: bool = False, park_error: Sequence[float] | None = None):
+                 gui: bool = False, lazy_images: bool = False, park_error: Sequence[float] | None = None,
+                 park_push: Sequence[float] = (0.0, 0.0, 0.0)):
         """lazy_images: render each camera only when an observation's image is read (a rollout of a chunked
         policy reads them once a chunk), which must then be before the next step or reset.
         park_error: how far off its goal a mobile task's expert parks, at most (m along, m across, rad);
-        None: PARK_ERROR."""
+        None: PARK_ERROR.
+        park_push: how far a push moves the base once the expert has parked, at most (m along, m across, rad);
+        zeros: no push (see push)."""
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
         self.task = TASKS[task]()
@@ -352,6 +355,10 @@ class SimEnv:
         self.park_bound = tuple(float(v) for v in (PARK_ERROR if park_error is None else park_error))
         if len(self.park_bound) != 3 or min(self.park_bound) < 0:
             raise ValueError(f"park_error must be 3 values >= 0 (m along, m across, rad), got {park_error}")
+        self.push_bound = tuple(float(v) for v in park_push)
+        if len(self.push_bound) != 3 or min(self.push_bound) < 0:
+            raise ValueError(f"park_push must be 3 values >= 0 (m along, m across, rad), got {park_push}")
+        self._push, self._push_steps = np.zeros(3), 0
         self.base_model = base or BaseModel()
         self.dt = DT
         self.episode_len = self.task.episode_len
@@ -445,6 +452,7 @@ class SimEnv:
         self._curvature = r.normal(0, m.curvature_std) if on else 0.0
         self._cmd_queue = deque([np.zeros(2)] * m.delay_steps, maxlen=m.delay_steps + 1)
         self._base_vel = np.zeros(2)  # the velocity the base actually has (lagged, noisy)
+        self._push, self._push_steps = np.zeros(3), 0
 
     def close(self) -> None:
         if self.client is not None:
@@ -471,7 +479,26 @@ class SimEnv:
             pb.stepSimulation(physicsClientId=self.client)
         self.t += 1
         self._update_stage()
-        return self._observe()
+        obs = self._observe()
+        self._push_steps = max(0, self._push_steps - 1)
+        if self._push_steps == 0:
+            self._push = np.zeros(3)
+        return obs
+
+    def push(self, offset: Sequence[float], steps: int = 20) -> None:
+        """Slide the base by offset (m along its heading, m to its left, rad) over the next steps, not by its
+        drive: the base's measured velocity (the observation's base_vel, a label's source) leaves the push out.
+        The sim's stand-in for DART-style noise injection: an expert pushed off its stop goes on from there,
+        so its demonstrations show the arms reaching from imperfect stops while their base labels, and so
+        a policy's base, still aim square."""
+        if self.layout != "mobile":
+            raise ValueError(f"{self.task.name} has no mobile base to push")
+        along, left, turn = (float(v) for v in offset)
+        yaw = self.base_pose()[2]
+        T = steps * DT
+        self._push = np.array([(along * math.cos(yaw) - left * math.sin(yaw)) / T,
+                               (along * math.sin(yaw) + left * math.cos(yaw)) / T, turn / T])
+        self._push_steps = int(steps)
 
     def _track_base(self, cmd: np.ndarray) -> np.ndarray:
         """Delay, lag and perturb the command: the velocity the base will really have during this step."""
@@ -501,8 +528,9 @@ class SimEnv:
         if self.layout == "mobile":
             yaw = pb.getJointState(self.robot, self.base_joints[2], physicsClientId=c)[0]
             v, w = base_vel
+            px, py, pw = self._push
             pb.setJointMotorControlArray(self.robot, self.base_joints, pb.VELOCITY_CONTROL,
-                                         targetVelocities=[v * math.cos(yaw), v * math.sin(yaw), w],
+                                         targetVelocities=[v * math.cos(yaw) + px, v * math.sin(yaw) + py, w + pw],
                                          forces=[3000, 3000, 1000], physicsClientId=c)
 
     # --- state -------------------------------------------------------------------------------------------
@@ -582,6 +610,7 @@ class SimEnv:
         if self.layout == "mobile":
             (vx, vy, w), yaw = [s[1] for s in pb.getJointStates(self.robot, self.base_joints, physicsClientId=c)], \
                 self.base_pose()[2]
+            vx, vy, w = vx - self._push[0], vy - self._push[1], w - self._push[2]  # a push is not the drive's
             base_vel = np.array([vx * math.cos(yaw) + vy * math.sin(yaw), w])
         return {
             "qpos": np.array(qpos, dtype=np.float32),
@@ -787,11 +816,13 @@ def rot_unit(v: np.ndarray) -> np.ndarray:
 
 
 def drive_to(env: SimEnv, hands: Hands, goal: tuple[float, float, float], v_max: float = 0.5,
-             w_max: float = 0.8, approach: float = 0.2):
+             w_max: float = 0.8, approach: float = 0.2, push: Sequence[float] | None = None):
     """Drive the base to a planar pose (x, y, yaw) on privileged odometry; the arms hold their joints.
 
     A differential drive cannot slide sideways, so: head for a point `approach` m short of the goal on its
     heading line, turn onto the line, roll in along it correcting the cross-track error, and square up.
+    With push (m along, m across, rad), the base is pushed that far off as it squares up (SimEnv.push) and
+    the expert stays where it was pushed to: no still frames of the square stop come before the push.
     """
     gx, gy, gyaw = goal
     hx, hy = math.cos(gyaw), math.sin(gyaw)
@@ -815,6 +846,10 @@ def drive_to(env: SimEnv, hands: Hands, goal: tuple[float, float, float], v_max:
         w = 2.5 * _wrap(gyaw - yaw) + 6.0 * cross * np.sign(v)
         yield hands.hold(base=(v, float(np.clip(w, -w_max, w_max))))
     yield from _turn_to(env, hands, gyaw, 0.008, w_max)
+    if push is not None and np.any(push):
+        env.push(push, PUSH_STEPS)
+        for _ in range(PUSH_STEPS):
+            yield hands.hold()
     yield from hands.settle()
 
 
@@ -839,6 +874,17 @@ DEMONSTRATED_PARK = demonstrated_park()
 def park_error(rng: np.random.Generator, bound: Sequence[float] = PARK_ERROR) -> np.ndarray:
     """This scene's parking error, uniform within bound; drawn last in a build, so the scene is unchanged."""
     return rng.uniform(-1.0, 1.0, 3) * np.asarray(bound, dtype=float)
+
+
+# A push off the stop (SimEnv's park_push) takes this many control steps: 0.4 s, while the drive's own last
+# motion dies out.
+PUSH_STEPS = 20
+
+
+def park_push(rng: np.random.Generator, bound: Sequence[float]) -> np.ndarray | None:
+    """This scene's push off the expert's stop, uniform within bound, drawn after the parking error; None,
+    with no draw, for a zero bound, so scenes recorded without pushes are drawn as before."""
+    return rng.uniform(-1.0, 1.0, 3) * np.asarray(bound, dtype=float) if any(bound) else None
 
 
 def _parked(goal: tuple[float, float, float], error: np.ndarray) -> tuple[float, float, float]:
@@ -1083,6 +1129,7 @@ class MobileHandover(Task):
         self.pad = env.add_box([0.04, 0.04, 0.0015], [pw[0], pw[1], h + 0.0015], tyaw, color=(0.1, 0.7, 0.2, 1))
         pb.setCollisionFilterGroupMask(self.pad, -1, 0, 0, physicsClientId=env.client)  # a mark, not an obstacle
         self.park_error = park_error(rng, env.park_bound)
+        self.park_push = park_push(rng, env.push_bound)
 
     def _cube_in(self, env: SimEnv, T: np.ndarray) -> np.ndarray:
         """The cube's position in the frame T."""
@@ -1108,7 +1155,7 @@ class MobileHandover(Task):
 
     def expert(self, env):
         hands = Hands(env)
-        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error))
+        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error), push=self.park_push)
         pos, R = env.object_pose(self.cube)
         yaw = (_yaw_of(R) + math.pi / 4) % (math.pi / 2) - math.pi / 4
         grasp_z = 0.031 - self.half
@@ -1193,6 +1240,7 @@ class OpenDrawer(Task):
                                  physicsClientId=c)
         self.T_cab = _planar(cx, cy, cyaw)
         self.park_error = park_error(rng, env.park_bound)
+        self.park_push = park_push(rng, env.push_bound)
 
     def opening(self, env) -> float:
         return pb.getJointState(self.cabinet, 0, physicsClientId=env.client)[0]
@@ -1225,7 +1273,7 @@ class OpenDrawer(Task):
 
     def expert(self, env):
         hands = Hands(env)
-        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error))
+        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error), push=self.park_push)
         Rb = env.link_pose("base_link")[:3, :3]
         down = grasp_frame([0, 0, -1], Rb @ [1, 0, 0])  # fingers close front-to-back around the bar
         pre = {s: pose_matrix(self.handle(env, s) + [0, 0, 0.1], down) for s in ("left", "right")}

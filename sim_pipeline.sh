@@ -20,6 +20,8 @@ SIZE=${SIZE:-"60 80"}                # camera resolution: rendering and the back
 CAMERAS=${CAMERAS:-cam_high}         # cameras recorded and seen, e.g. "cam_high cam_left_wrist cam_right_wrist"
 PARK_ERROR=${PARK_ERROR:-}           # a mobile TASK's expert parks off its goal by up to this (m along, m across,
                                      # rad), e.g. "0.02 0.08 0.10"; empty: sim_env.PARK_ERROR
+PARK_PUSH=${PARK_PUSH:-}             # then a push moves the parked base by up to this, left out of the base
+                                     # labels (teleop.py --park-push), e.g. "0.02 0.08 0.10"; empty: no push
 POLICY=${POLICY:-act}                # act, diffusion or vinn (cotrain.py --policy)
 STEPS=${STEPS:-3000}                 # training steps
 LR_SCHEDULE=${LR_SCHEDULE:-cosine}   # constant or cosine (warm-up, then decay to zero by the last step)
@@ -60,7 +62,7 @@ t0=$(date +%s)
 if [ -z "$DATA" ]; then
     # shellcheck disable=SC2086
     $PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$data/$TASK" --image-size $SIZE \
-        --cameras $CAMERAS ${PARK_ERROR:+--park-error $PARK_ERROR}
+        --cameras $CAMERAS ${PARK_ERROR:+--park-error $PARK_ERROR} ${PARK_PUSH:+--park-push $PARK_PUSH}
     if [ -n "$STATIC_TASK" ]; then
         # shellcheck disable=SC2086
         $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$data/static" \
@@ -99,7 +101,7 @@ for line in open(sys.argv[1]):
         if [ -n "$DATA" ]; then
             echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
         fi
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS PARK_ERROR POLICY STEPS LR_SCHEDULE \
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS PARK_ERROR PARK_PUSH POLICY STEPS LR_SCHEDULE \
                  STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS EVAL_WORKERS; do
             printf '%s=%q ' "$v" "${!v}"
         done

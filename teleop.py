@@ -60,6 +60,8 @@ class Config:
     cameras: tuple[str, ...] = CAMERA_NAMES   # sim: cameras to render and record (fewer record faster)
     park_error: tuple[float, float, float] | None = None  # sim, mobile task: how far off its goal the expert
                                               # parks, at most (m along, m across, rad); None: sim_env.PARK_ERROR
+    park_push: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sim, mobile task: how far a push moves the parked
+                                              # base, at most (m along, m across, rad), left out of its labels
     raw: bool = False                         # store raw frames instead of compressed ones
     image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
                                               # sim, whose small renders JPEG blurs, jpeg on the robot
@@ -277,7 +279,7 @@ def record_sim(cfg: Config) -> int:
     cfg.episodes successful episodes are written."""
     try:
         env = SimEnv(cfg.task, image_size=tuple(cfg.image_size), cameras=tuple(cfg.cameras),
-                     park_error=cfg.park_error)
+                     park_error=cfg.park_error, park_push=cfg.park_push)
     except ValueError as e:  # an unknown task: SimEnv's message names it and lists the valid ones
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -287,6 +289,7 @@ def record_sim(cfg: Config) -> int:
         attrs = {"task": cfg.task, "layout": env.layout, "base_label": cfg.base_label}
         if env.layout == "mobile":  # the yardstick for a policy's stops (evaluate.py's parking record)
             attrs["park_error"] = list(env.park_bound)
+            attrs["park_push"] = list(env.push_bound)
         label = measured_base if cfg.base_label == "measured" else None
         steps = cfg.episode_len or env.episode_len
         if cfg.leaders:
@@ -468,6 +471,10 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
     p.add_argument("--park-error", type=float, nargs=3, default=d.park_error, metavar=("ALONG", "ACROSS", "YAW"),
                    help="sim, mobile task: how far off its goal the expert parks, at most, drawn per scene (m, m, "
                         "rad; default: sim_env.PARK_ERROR)")
+    p.add_argument("--park-push", type=float, nargs=3, default=d.park_push, metavar=("ALONG", "ACROSS", "YAW"),
+                   help="sim, mobile task: once parked, the base is pushed off by up to this, drawn per scene (m, m, "
+                        "rad), and the expert goes on from there; the base labels leave the push out, so the arms "
+                        "learn to reach from imperfect stops while the base learns to stop square (default: none)")
     p.add_argument("--raw", action="store_true", help="store raw frames instead of compressed ones")
     p.add_argument("--image-codec", choices=("jpeg", "png"), default=d.image_codec,
                    help="how frames are compressed: jpeg (quality 50, as ALOHA) or png (lossless) (default: png in "
@@ -498,11 +505,14 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
         p.error("--replay and --sleep act on the robot; for open-loop replay in sim use evaluate.py --replay")
     if args.park_error is not None and (not args.sim or min(args.park_error) < 0):
         p.error(f"--park-error is 3 values >= 0 for the sim's expert, got {args.park_error}")
+    if any(args.park_push) and (not args.sim or min(args.park_push) < 0):
+        p.error(f"--park-push is 3 values >= 0 for the sim's expert, got {args.park_push}")
     if tuple(args.cameras) != d.cameras and not args.sim:
         p.error("--cameras picks the sim's cameras; the robot records the cameras its configuration names")
     args.image_size, args.cameras = tuple(args.image_size), tuple(args.cameras)
     if args.park_error is not None:
         args.park_error = tuple(args.park_error)
+    args.park_push = tuple(args.park_push)
     return Config(**vars(args))
 
 
