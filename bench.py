@@ -9,6 +9,7 @@ runs in a fresh process so that its peak memory is its own.
     python bench.py --only data --data data/mobile_handover --workers 0 2
     python bench.py --only teleop --teleop-steps 500   # the 50 Hz recording loop against an emulated robot
     python bench.py --only robot-loop --policy-latency 0.082 0.577   # evaluate.py --robot with a slow policy
+    python bench.py --only lerobot       # LeRobotDataset export and import per 1000 frames, size on disk
     python bench.py --only reference     # the paper's shapes beside the reference code's figures (issue 10)
     python bench.py --only reference --precision fp32 --allocator default --layout contiguous   # one change off
 """
@@ -157,6 +158,29 @@ def bench_data(folder: str | None, workers: int, batches: int, batch: int, size)
             "samples_per_s": batches * batch / s}
 
 
+def bench_lerobot(folder: str | None, size, codec: str) -> dict:
+    """Seconds per 1000 frames of LeRobotDataset export and import, and the bytes on disk beside the HDF5
+    source (synthetic: 2 episodes of 500 steps, 3 cameras at `size`, textured frames that compress badly)."""
+    from lerobot_format import export_lerobot, import_lerobot
+
+    def size_of(path: Path) -> int:
+        return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
+
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(folder) if folder else synthetic_episodes(Path(tmp) / "src", n=2, T=500, size=tuple(size))
+        t0 = time.perf_counter()
+        done = export_lerobot(src, Path(tmp) / "ds", codec=codec, task="bench")
+        t1 = time.perf_counter()
+        import_lerobot(Path(tmp) / "ds", Path(tmp) / "back")
+        t2 = time.perf_counter()
+        per = 1000 / done["frames"]
+        return {"what": "lerobot", "codec": codec, "frames": done["frames"], "cameras": len(done["cameras"]),
+                "image_size": list(size) if not folder else None, "data": folder,
+                "export_s_per_1000": (t1 - t0) * per, "import_s_per_1000": (t2 - t1) * per,
+                "hdf5_mb": size_of(src) / 2 ** 20, "lerobot_mb": size_of(Path(tmp) / "ds") / 2 ** 20,
+                "reimported_mb": size_of(Path(tmp) / "back") / 2 ** 20}
+
+
 def bench_teleop(size: tuple[int, int], steps: int, episodes: int, latency: float) -> dict:
     """teleop.py's real-robot session against the emulated Mobile ALOHA of the tests (four pty servo chains, a
     Tracer on a virtual CAN bus, three video files as cameras at `size`), recording JPEG episodes at 50 Hz.
@@ -265,6 +289,8 @@ def run_one(args) -> dict:
         return bench_teleop(tuple(args.image_size), args.teleop_steps, args.teleop_episodes, args.bus_latency[0])
     if args.one == "robot-loop":
         return bench_robot_loop(args.policy_latency[0], args.loop_steps, args.background)
+    if args.one == "lerobot":
+        return bench_lerobot(args.data, args.image_size, args.codec)
     return bench_data(args.data, args.workers[0], args.batches, args.batch_size or 8,
                       tuple(args.image_size) if args.image_size else None)
 
@@ -297,7 +323,7 @@ def reference_table(results: list[dict | None]) -> str:
     return "\n".join(lines)
 
 
-KINDS = ["train", "infer", "data", "teleop", "robot-loop"]
+KINDS = ["train", "infer", "data", "teleop", "robot-loop", "lerobot"]
 MODES = [*KINDS, "reference"]
 
 
@@ -314,25 +340,32 @@ def child(job: list[str], common: list[str]) -> dict | None:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line; no config dataclass here, so each flag's help is written out."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--only", choices=MODES, nargs="*", default=KINDS,
-                   help="what to measure (reference: the paper's shapes beside the reference code's figures)")
+                   help="what to measure (reference: the paper's shapes beside the reference code's figures; "
+                        "default: all but reference)")
     p.add_argument("--policy", default="act", choices=["act", "diffusion"],
                    help="train and infer: the policy kind (VINN's query needs a built index: not here)")
-    p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
+    p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"],
+                   help="train and infer: the model presets to measure (default: %(default)s)")
     p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")
-    p.add_argument("--steps", type=int, default=3, help="timed training steps per preset")
-    p.add_argument("--reps", type=int, default=10, help="timed inference queries per setting")
+    p.add_argument("--steps", type=int, default=3, help="timed training steps per preset (default: %(default)s)")
+    p.add_argument("--reps", type=int, default=10, help="timed inference queries per setting (default: %(default)s)")
     p.add_argument("--batch-size", type=int, default=None, help="training batch (default: the preset's)")
     p.add_argument("--data", default=None, help="an episode folder for the data benchmark (default: synthetic)")
-    p.add_argument("--workers", type=int, nargs="+", default=[0, 2])
-    p.add_argument("--batches", type=int, default=20)
-    p.add_argument("--device", default="auto")
-    p.add_argument("--threads", type=int, default=torch.get_num_threads())
-    p.add_argument("--teleop-steps", type=int, default=500, help="steps per teleop episode")
-    p.add_argument("--teleop-episodes", type=int, default=3)
+    p.add_argument("--workers", type=int, nargs="+", default=[0, 2],
+                   help="data: the data-loader worker counts to measure (default: %(default)s)")
+    p.add_argument("--batches", type=int, default=20, help="data: batches loaded per measurement (default: "
+                                                           "%(default)s)")
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda or mps, as cotrain.py (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=torch.get_num_threads(),
+                   help="torch threads in each measurement (default: torch's own, %(default)s here)")
+    p.add_argument("--teleop-steps", type=int, default=500, help="steps per teleop episode (default: %(default)s)")
+    p.add_argument("--teleop-episodes", type=int, default=3,
+                   help="teleop: episodes recorded per measurement (default: %(default)s)")
     p.add_argument("--bus-latency", type=float, nargs="+", default=[0.0, 0.001], metavar="S",
                    help="teleop: emulated USB latency per servo reply (plus 1 Mbps wire time when > 0)")
     p.add_argument("--precision", default="auto", choices=PRECISIONS,
@@ -344,13 +377,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--allocator", default="keep", choices=["keep", "default"],
                    help="keep: glibc keeps freed memory, as cotrain.py sets it; default: glibc's own "
                         "(default: %(default)s)")
+    p.add_argument("--codec", default="h264", choices=["h264", "av1"],
+                   help="lerobot: the exported videos' codec (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object per measurement")
     p.add_argument("--policy-latency", type=float, nargs="+", default=[0.082, 0.577], metavar="S",
                    help="robot-loop: seconds a policy query takes (default: the cpu preset at 120x160 and 480x640)")
     p.add_argument("--loop-steps", type=int, default=500, help="robot-loop: control steps per measurement")
     p.add_argument("--background", action="store_true", help=argparse.SUPPRESS)  # a child process: off the loop
     p.add_argument("--one", choices=KINDS, help=argparse.SUPPRESS)  # a child process
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.one:
         print(json.dumps(run_one(args)))
         return 0
@@ -383,6 +422,10 @@ def main(argv: list[str] | None = None) -> int:
             for background in (False, True):
                 jobs.append(["--one", "robot-loop", "--policy-latency", str(latency), "--loop-steps",
                              str(args.loop_steps)] + (["--background"] if background else []))
+    if "lerobot" in args.only:
+        for hw in ((120, 160), (480, 640)) if not args.data else ((0, 0),):
+            jobs.append(["--one", "lerobot", "--image-size", *map(str, hw), "--codec", args.codec]
+                        + (["--data", args.data] if args.data else []))
     if "reference" in args.only:
         results = [child(job, [*common, "--policy", "act"]) for job in reference_jobs(args)]  # the reference is ACT
         for r in results:
@@ -419,6 +462,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['period_p50_ms']:.1f} ms, p99 {r['period_p99_ms']:.1f} ms, {r['overruns']} steps over 20 ms, "
                   f"{r['stalls']} with no chunk (held); base commands at most {r['max_gap_ms']:.0f} ms apart, "
                   f"{r['watchdog_gaps']} gaps over the 100 ms watchdog")
+        elif r["what"] == "lerobot":
+            what = r["data"] or f"synthetic {r['image_size'][0]}x{r['image_size'][1]}"
+            print(f"lerobot {what}, {r['cameras']} cameras, {r['frames']} frames, {r['codec']}: export "
+                  f"{r['export_s_per_1000']:.1f} s / 1000 frames, import {r['import_s_per_1000']:.1f} s; on disk "
+                  f"HDF5 {r['hdf5_mb']:.1f} MB, LeRobot {r['lerobot_mb']:.1f} MB, "
+                  f"re-imported {r['reimported_mb']:.1f} MB")
         else:
             print(f"data   workers {r['workers']}  batch {r['batch']}  {r['samples_per_s']:.0f} samples/s")
         sys.stdout.flush()

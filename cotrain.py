@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -37,6 +38,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
+import cli
 from act import ACT, BACKBONE_NORMS, ACTConfig, make_config
 from diffusion import DiffusionConfig, DiffusionPolicy
 from diffusion import make_config as make_diffusion_config
@@ -82,7 +84,7 @@ class TrainConfig:
     precision: str = "auto"         # bf16 (autocast of the forward pass) or fp32; auto: bf16 where the hardware
                                     # computes it natively (a CUDA GPU with bf16, a CPU with AVX512-BF16 or AMX)
     seed: int = 0                   # seeds the split, the samples, the weights and dropout
-    out: str = "runs/act"           # run folder: checkpoints, log.jsonl, curves.png
+    out: str = "runs/act"           # run folder: checkpoints, log.jsonl, curves.png, config.json
     resume: bool = False            # continue from <out>/policy_last.ckpt
 
 
@@ -636,6 +638,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
 
     if master:
         out.mkdir(parents=True, exist_ok=True)
+        cli.save_config(cfg, out)  # the run's whole configuration; a resumed run's replaces the first one's
         print(f"{len(mobile)} mobile episodes ({len(train_eps)} train, {len(val_eps)} val)"
               + (f", {len(static)} static episodes, static prob {cfg.static_prob}" if static else ", no co-training")
               + f"; cameras {list(mobile.cameras)} at {image_size[0]}x{image_size[1]}; {cfg.policy} "
@@ -755,42 +758,46 @@ def mobile_image_size(data: EpisodeSet) -> tuple[int, int]:
 # ----------------------------------------------------------------------------------------------------------------
 # Command line
 
-def parse_args(argv: list[str] | None = None) -> TrainConfig:
-    d = TrainConfig()
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one flag per TrainConfig field, its default and help from the dataclass."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--mobile", nargs="+", required=True, metavar="DIR", help="episode folders of the mobile task")
-    p.add_argument("--static", nargs="*", default=[], metavar="DIR", help="static ALOHA episode folders")
-    p.add_argument("--static-prob", type=float, default=d.static_prob)
-    p.add_argument("--pretrain-steps", type=int, default=d.pretrain_steps)
-    p.add_argument("--policy", default=d.policy, choices=list(POLICIES))
-    p.add_argument("--preset", default=d.preset)
-    p.add_argument("--steps", type=int, default=d.steps)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--lr-backbone", type=float, default=d.lr_backbone)
-    p.add_argument("--lr-schedule", default=d.lr_schedule, choices=["constant", "cosine"])
-    p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
-    p.add_argument("--shared-backbone", action="store_true")
-    p.add_argument("--backbone-norm", default=d.backbone_norm, choices=BACKBONE_NORMS)
-    p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"))
-    p.add_argument("--cameras", nargs="+", default=d.cameras, metavar="CAM")
-    p.add_argument("--augment", action=argparse.BooleanOptionalAction, default=d.augment)
-    p.add_argument("--qpos-noise", type=float, default=d.qpos_noise)
-    p.add_argument("--base-smoothing", type=int, default=d.base_smoothing)
-    p.add_argument("--train-ratio", type=float, default=d.train_ratio)
-    p.add_argument("--val-every", type=int, default=d.val_every)
-    p.add_argument("--val-batches", type=int, default=d.val_batches)
-    p.add_argument("--backbone-weights", default=d.backbone_weights, metavar="PATH")
-    p.add_argument("--workers", type=int, default=d.workers)
-    p.add_argument("--device", default=d.device)
-    p.add_argument("--precision", default=d.precision, choices=PRECISIONS)
+    add = functools.partial(cli.add_field, p, TrainConfig)
+    add("mobile", required=True, metavar="DIR")
+    add("static", nargs="*", metavar="DIR")
+    add("static_prob")
+    add("pretrain_steps")
+    add("policy", choices=list(POLICIES))
+    add("preset")
+    add("steps")
+    add("batch_size")
+    add("lr")
+    add("lr_backbone")
+    add("lr_schedule", choices=["constant", "cosine"])
+    add("warmup_steps")
+    add("shared_backbone")
+    add("backbone_norm", choices=BACKBONE_NORMS)
+    add("image_size", metavar=("H", "W"))
+    add("cameras", metavar="CAM")
+    add("augment")
+    add("qpos_noise")
+    add("base_smoothing")
+    add("train_ratio")
+    add("val_every")
+    add("val_batches")
+    add("backbone_weights", metavar="PATH")
+    add("workers")
+    add("device")
+    add("precision", choices=PRECISIONS)
     p.add_argument("--bf16", dest="precision", action="store_const", const="bf16", help="the same as --precision bf16")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--out", default=d.out)
-    p.add_argument("--resume", action="store_true")
+    add("seed")
+    add("out")
+    add("resume")
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+    p = build_parser()
     args = p.parse_args(argv)
-    if args.image_size is not None:
-        args.image_size = tuple(args.image_size)
     try:
         check_smoothing(args.base_smoothing)
     except ValueError as e:

@@ -18,7 +18,9 @@ turns dark grey) while PNG stores them exactly, in fewer bytes.
 
     python episodes.py info DIR [DIR ...]           summary of each folder
     python episodes.py check DIR [DIR ...]          validate every file, exit 1 if any is bad
-    python episodes.py video FILE [--out PATH]      mp4 of the cameras and a png of the actions
+    python episodes.py video FILE [--out PATH]      mp4 (H.264) of the cameras and a png of the actions
+    python episodes.py export-lerobot DIR OUT       the episodes as a LeRobotDataset v3.0 (lerobot_format.py)
+    python episodes.py import-lerobot ROOT OUT      a LeRobotDataset v3.0 as ALOHA HDF5 episodes
 """
 
 import argparse
@@ -31,6 +33,7 @@ import re
 import sys
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
+from fractions import Fraction
 from functools import cached_property
 from pathlib import Path
 from typing import NoReturn
@@ -671,44 +674,126 @@ def _plot_actions(ep: Episode, out: Path) -> None:
     fig.savefig(out, dpi=80)
 
 
-def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | Path, fps: float = 1 / DT) -> Path:
+# What the encoders are called in FFmpeg (PyAV), and their settings: a keyframe every 2 frames, as LeRobot's
+# datasets use, so a loader seeking to any frame decodes at most one frame before it.
+VIDEO_CODECS = {"h264": ("libx264", {"crf": "18", "g": "2", "preset": "fast"}),
+                "av1": ("libsvtav1", {"crf": "30", "g": "2", "preset": "8"})}
+
+
+class VideoWriter:
+    """RGB frames into an MP4 (H.264 or AV1, yuv420p) through PyAV: what browsers and dataset viewers play.
+
+    Frame i is stamped i / fps exactly, so a reader finds a frame by its time. The file appears only when
+    closed: it is written beside its path under a temporary name, then renamed; discard() removes it.
+    """
+
+    def __init__(self, out: str | Path, fps: float = 1 / DT, codec: str = "h264"):
+        import av  # here, so `import episodes` stays light
+
+        if codec not in VIDEO_CODECS:
+            raise EpisodeError(f"{out}: unknown video codec {codec!r}: expected one of {', '.join(VIDEO_CODECS)}")
+        os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration at level 3
+        self.out, self.fps, self.codec, self.frames = Path(out), fps, codec, 0
+        fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=f".{self.out.stem}.", dir=self.out.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._container = av.open(str(self._tmp), "w", format="mp4")
+        self._stream = None
+
+    def write(self, rgb: np.ndarray) -> None:
+        import av
+
+        rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+        if self._stream is None:
+            h, w = rgb.shape[:2]
+            encoder, options = VIDEO_CODECS[self.codec]
+            rate = Fraction(self.fps).limit_denominator(1000)
+            self._stream = self._container.add_stream(encoder, rate=rate)
+            self._stream.width, self._stream.height = w + w % 2, h + h % 2  # yuv420p: even sizes only
+            self._stream.pix_fmt, self._stream.time_base, self._stream.options = "yuv420p", 1 / rate, options
+            self.size = (h, w)
+        if rgb.shape != (*self.size, 3):
+            raise EpisodeError(f"{self.out}: frame {self.frames} is {rgb.shape}, the first was {(*self.size, 3)}")
+        if self._stream.height != rgb.shape[0] or self._stream.width != rgb.shape[1]:
+            rgb = np.pad(rgb, ((0, self._stream.height - rgb.shape[0]), (0, self._stream.width - rgb.shape[1]),
+                               (0, 0)), mode="edge")
+        frame = av.VideoFrame.from_ndarray(rgb, format="rgb24")
+        frame.pts = self.frames
+        self._container.mux(self._stream.encode(frame))
+        self.frames += 1
+
+    @property
+    def bytes(self) -> int:
+        """The size written so far (the muxer writes as it goes; the index comes at close)."""
+        return self._tmp.stat().st_size
+
+    def close(self) -> Path:
+        try:
+            if self._stream is None:
+                raise EpisodeError(f"{self.out}: no frames to write")
+            self._container.mux(self._stream.encode())
+            self._container.close()
+        except BaseException:
+            self.discard()
+            raise
+        os.replace(self._tmp, self.out)
+        return self.out
+
+    def discard(self) -> None:
+        with contextlib.suppress(Exception):
+            self._container.close()
+        self._tmp.unlink(missing_ok=True)
+
+
+def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | Path, fps: float = 1 / DT,
+              codec: str = "h264") -> Path:
     """Stream RGB frames into an mp4: each frame one HxWx3 image, or a dict of camera images put side by side.
 
     Every image is resized to the first one's size. Frames are consumed one at a time, so a long rollout
     never sits in memory. On any failure no half-written video is left behind.
     """
-    out, writer = Path(out), None
+    out = Path(out)
+    writer = VideoWriter(out, fps, codec)
     try:
         for frame in frames:
             images = list(frame.values()) if isinstance(frame, Mapping) else [frame]
-            if writer is None:
+            if writer.frames == 0:
                 h, w = images[0].shape[:2]
-                size = (w * len(images), h)
-                writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
-                if not writer.isOpened():
-                    raise EpisodeError(f"{out}: cannot open an mp4 video writer there")
-            if w * len(images) != size[0]:
-                raise EpisodeError(f"{out}: a frame has {len(images)} images, the first had {size[0] // w}")
-            row = np.hstack([img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h)) for img in images])
-            writer.write(cv2.cvtColor(row, cv2.COLOR_RGB2BGR))  # frames are RGB, cv2 wants BGR
-        if writer is None:
-            raise EpisodeError(f"{out}: no frames to write")
+                n = len(images)
+            if len(images) != n:
+                raise EpisodeError(f"{out}: a frame has {len(images)} images, the first had {n}")
+            writer.write(np.hstack([img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h)) for img in images]))
     except BaseException:
-        if writer is not None:
-            writer.release()
-        out.unlink(missing_ok=True)
+        writer.discard()
         raise
-    writer.release()
-    return out
+    return writer.close()
 
 
-def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 / DT) -> tuple[Path, Path]:
+def read_video(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """All frames of a video as (T, H, W, 3) uint8 RGB, and each frame's time in seconds."""
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            frames, times = [], []
+            for frame in container.decode(video=0):
+                frames.append(frame.to_ndarray(format="rgb24"))
+                times.append(float(frame.time))
+    except (av.error.FFmpegError, OSError) as e:
+        raise EpisodeError(f"{path}: cannot decode this video: {e}") from None
+    if not frames:
+        raise EpisodeError(f"{path}: the video has no frames")
+    return np.stack(frames), np.array(times)
+
+
+def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 / DT,
+                codec: str = "h264") -> tuple[Path, Path]:
     """An mp4 of the episode's cameras side by side and a png of its actions; returns both paths."""
     path = Path(path)
     out = Path(out) if out is not None else path.with_suffix(".mp4")
     plot = out.with_name(f"{out.stem}_actions.png")
     with Episode(path) as ep:
-        write_mp4((ep.images(t) for t in range(len(ep))), out, fps)
+        write_mp4((ep.images(t) for t in range(len(ep))), out, fps, codec)
         _plot_actions(ep, plot)
     return out, plot
 
@@ -717,21 +802,48 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Inspect, validate and visualize ALOHA HDF5 episodes.")
     commands = parser.add_subparsers(dest="command", required=True)
     info = commands.add_parser("info", help="episode count, lengths, cameras, action ranges per folder")
-    info.add_argument("dirs", nargs="+", metavar="DIR")
+    info.add_argument("dirs", nargs="+", metavar="DIR", help="episode folders")
     check = commands.add_parser("check", help="validate every episode file; exit 1 if any is bad")
-    check.add_argument("dirs", nargs="+", metavar="DIR")
+    check.add_argument("dirs", nargs="+", metavar="DIR", help="episode folders")
     video = commands.add_parser("video", help="mp4 of the cameras side by side, png of the actions")
-    video.add_argument("file", metavar="FILE")
+    video.add_argument("file", metavar="FILE", help="an episode file")
     video.add_argument("--out", help="mp4 path (default: next to FILE); the png goes beside it")
-    video.add_argument("--fps", type=float, default=1 / DT)
+    video.add_argument("--fps", type=float, default=1 / DT, help="frames per second (default: %(default)s)")
+    video.add_argument("--codec", choices=tuple(VIDEO_CODECS), default="h264",
+                       help="H.264 plays in every browser; AV1 is smaller (default: %(default)s)")
+    export = commands.add_parser("export-lerobot", help="write the episodes of DIR as a LeRobotDataset v3.0")
+    export.add_argument("dir", metavar="DIR", help="folder of ALOHA HDF5 episodes")
+    export.add_argument("out", metavar="OUT", help="the dataset folder to create (must not exist)")
+    export.add_argument("--fps", type=int, default=round(1 / DT), help="frames per second (default: %(default)s)")
+    export.add_argument("--task", help="the task instruction of every episode (default: the sim task's "
+                                       "description, or the task name recorded in each episode)")
+    export.add_argument("--codec", choices=tuple(VIDEO_CODECS), default="h264",
+                        help="video codec; lerobot reads both (default: %(default)s)")
+    imp = commands.add_parser("import-lerobot", help="write a LeRobotDataset v3.0 as ALOHA HDF5 episodes")
+    imp.add_argument("root", metavar="ROOT", help="the dataset folder (meta/info.json inside)")
+    imp.add_argument("out", metavar="OUT", help="the episode folder to create (must not exist)")
+    imp.add_argument("--image-codec", choices=tuple(IMAGE_CODECS), default="jpeg",
+                     help="how the frames are stored: jpeg, as ALOHA records, or png, lossless and larger "
+                          "(default: %(default)s)")
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
             _info(args.dirs)
         elif args.command == "check":
             return _check(args.dirs)
+        elif args.command == "export-lerobot":
+            from lerobot_format import export_lerobot
+            done = export_lerobot(args.dir, args.out, fps=args.fps, task=args.task, codec=args.codec)
+            skipped = f", skipped {len(done['skipped'])} partial" if done["skipped"] else ""
+            print(f"wrote {args.out}: {done['episodes']} episodes, {done['frames']} frames, cameras "
+                  f"{', '.join(done['cameras'])}{skipped} ({done['seconds']:.1f} s)")
+        elif args.command == "import-lerobot":
+            from lerobot_format import import_lerobot
+            done = import_lerobot(args.root, args.out, image_codec=args.image_codec)
+            print(f"wrote {args.out}: {done['episodes']} episodes, {done['frames']} frames, cameras "
+                  f"{', '.join(done['cameras'])} ({done['seconds']:.1f} s)")
         else:
-            mp4, png = write_video(args.file, args.out, args.fps)
+            mp4, png = write_video(args.file, args.out, args.fps, args.codec)
             print(f"wrote {mp4} and {png}")
     except (EpisodeError, OSError) as e:
         print(f"error: {_reason(e)}", file=sys.stderr)
@@ -740,4 +852,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # through the module, so the EpisodeError that lerobot_format raises (episodes.EpisodeError) is this one
+    import episodes
+    sys.exit(episodes.main())

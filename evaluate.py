@@ -27,6 +27,7 @@ There the policy runs in a worker thread, off the 50 Hz loop (BackgroundQueries;
 
 import argparse
 import collections
+import functools
 import json
 import math
 import sys
@@ -40,6 +41,7 @@ from typing import Protocol
 import numpy as np
 from tqdm import tqdm
 
+import cli
 from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, write_mp4
 from robot import BASE_DELAY as ROBOT_BASE_DELAY
 from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
@@ -51,35 +53,42 @@ from sim_env import DEMONSTRATED_PARK, TASKS, SimEnv, demonstrated_park, park_of
 class Config:
     ckpt: str | None = None                 # checkpoint to evaluate (cotrain.py's policy_best.ckpt or policy_last.ckpt)
     sim: bool = False                       # evaluate in the PyBullet sim
-    robot: bool = False                     # evaluate on the real robot
+    robot: bool = False                     # evaluate on the real robot, judged by the operator
     config: str | None = None               # robot: configuration file (robot.py); None: robot.json if present
-    stages: list[str] | None = None         # robot: sub-task names the operator judges; None: the whole task
+    stages: list[str] | None = None         # robot: the sub-tasks, in order, that the operator judges; None: the
+                                            # whole task as one
     task: str = "transfer_cube"             # task to evaluate on (a key of sim_env.TASKS)
     trials: int = 50                        # rollouts (the paper: 20 per task)
-    query_every: int | None = None          # q: steps between policy queries; None means k - d (whole chunk open loop)
+    query_every: int | None = None          # q: steps between policy queries; None: the chunk size k minus the base
+                                            # delay d (each chunk open loop)
     temporal_ensemble: bool = False         # query every step and average all predictions for the step
     ensemble_m: float = 0.01                # temporal ensembling weights exp(-m * i), i = 0 for the oldest prediction
     base_delay: int | None = None           # d: base actions are taken d steps ahead in the chunk; None: the
-                                            # sim's measured lag for mobile tasks (0 for static), 13 on the robot
+                                            # measured lag of the sim's base for a mobile task (sim_env.BASE_DELAY),
+                                            # 0 for a static one, robot.BASE_DELAY on the robot
     seed: int = 100000                      # first scene seed; seeds of training episodes are skipped
     training_seeds: bool = False            # diagnosis: roll out in the scenes the policy was trained on instead
                                             # (their fit, not generalization; never a result to claim)
     max_steps: int | None = None            # steps per trial; None means the task's episode_len
     videos: int = 2                         # mp4s of the first N trials
-    out: str | None = None                  # output folder; None: <ckpt folder>/eval_<task> or runs/replay_<task>
+    out: str | None = None                  # output folder (results, videos, config.json); None:
+                                            # <ckpt folder>/eval_<task>, or runs/replay_<task>
     device: str = "cpu"                     # where the policy runs (cpu, cuda, mps)
     precision: str = "fp32"                 # the policy's arithmetic: fp32, bf16 (weights cast once), or auto:
                                             # bf16 where the hardware computes it natively
-    workers: int = 1                        # sim: trials run in this many processes at once
+    workers: int = 1                        # sim: trials run in this many processes at once, with the same outcome
+                                            # per seed as in one
     threads: int = 1                        # sim: torch threads of the policy in each trial process; the same in
                                             # every process, so a seed's outcome does not depend on --workers
                                             # (a convolution's rounding depends on its thread count)
     warmup: int = 3                         # untimed policy queries before the trials (first calls pay for setup)
     background: bool = True                 # robot: run the policy off the 50 Hz loop, in a worker thread
-    query_lead: int | None = None           # robot, background: steps a query is issued early; None: from the
-                                            # slowest warm-up query
+    query_lead: int | None = None           # robot, background: steps a query is issued early; None: the slowest
+                                            # warm-up query after the first, in steps, plus one (ensembling takes
+                                            # chunks as they land)
     replay: str | None = None               # episode file whose actions are replayed open loop instead of a policy
-    replay_noise_seed: int | str | None = None  # base noise of replay i: N + i, "recorded", or None for fresh seeds
+    replay_noise_seed: int | str | None = None  # base noise seed of replay i: N + i, "recorded" for the
+                                            # recording's own, or None: fresh seeds, so the base errs differently
 
     @property
     def out_dir(self) -> Path:
@@ -487,7 +496,7 @@ def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_read
                           f"{list(robot_cfg.cameras)}")
     executor = make_executor(policy, cfg)
     max_steps = cfg.max_steps or EPISODE_LEN
-    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_out(cfg)
     drive = robot_cfg.can_channel is not None
     if not drive:
         print("warning: no can_channel in the robot configuration: base actions are not sent", file=sys.stderr)
@@ -708,7 +717,7 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
             raise ConfigError(f"{cfg.ckpt}: the checkpoint names no training scene seeds (--training-seeds)")
     else:
         seeds = trial_seeds(cfg.seed, cfg.trials, set(policy.data_seeds))
-    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_out(cfg)
     task = TASKS[cfg.task]
     max_steps = cfg.max_steps or task.episode_len
     if cfg.workers > 1:
@@ -755,7 +764,7 @@ def replay_episode(cfg: Config) -> dict:
     if cfg.max_steps:
         actions = actions[:cfg.max_steps]
     seed, noise_seeds = int(attrs["seed"]), replay_noise_seeds(cfg)
-    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_out(cfg)
     env = SimEnv(cfg.task, image_size=image_size, cameras=cameras)
     try:
         timing = Timing()
@@ -772,6 +781,12 @@ def replay_episode(cfg: Config) -> dict:
         "seeds": [seed], "noise_seeds": [r["noise_seed"] for r in records],
     }
     return _finish(results, records, stage_names, timing, cfg.out_dir)
+
+
+def prepare_out(cfg: Config) -> Path:
+    """Create the output folder and write the evaluation's whole configuration there, beside results.json."""
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    return cli.save_config(cfg, cfg.out_dir)
 
 
 def _finish(results: dict, records: list[dict], stage_names: Sequence[str], timing: Timing, out: Path,
@@ -873,65 +888,46 @@ def _noise_seed(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"expected an integer or 'recorded', got {text!r}") from None
 
 
-def parse_args(argv: Sequence[str] | None = None) -> Config:
-    d = Config()
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one flag per Config field, its default and help from the dataclass."""
     p = argparse.ArgumentParser(description="Roll out a trained policy (or replay an episode) and report "
                                             "sub-task success as in the Mobile ALOHA paper's Table 1.")
     where = p.add_mutually_exclusive_group(required=True)
-    where.add_argument("--sim", action="store_true", help="evaluate in the PyBullet sim")
-    where.add_argument("--robot", action="store_true", help="evaluate on the real robot, judged by the operator")
+    cli.add_field(where, Config, "sim")
+    cli.add_field(where, Config, "robot")
     what = p.add_mutually_exclusive_group()
-    what.add_argument("--ckpt", metavar="FILE", help="checkpoint to evaluate, e.g. runs/NAME/policy_best.ckpt")
-    what.add_argument("--replay", metavar="FILE", help="replay this episode's actions open loop instead")
-    p.add_argument("--task", default=d.task, help="task (default: %(default)s)")
-    p.add_argument("--trials", type=int, default=d.trials, help="rollouts (default: %(default)s)")
+    cli.add_field(what, Config, "ckpt", metavar="FILE")
+    cli.add_field(what, Config, "replay", metavar="FILE")
+    add = functools.partial(cli.add_field, p, Config)
+    add("task")
+    add("trials")
     chunking = p.add_mutually_exclusive_group()
-    chunking.add_argument("--query-every", type=int, default=d.query_every, metavar="Q",
-                          help="steps between policy queries (default: chunk size - base delay)")
-    chunking.add_argument("--temporal-ensemble", action="store_true",
-                          help="query every step and average the predictions for each step")
-    p.add_argument("--ensemble-m", type=float, default=d.ensemble_m, metavar="M",
-                   help="temporal ensembling weights exp(-M i), i = 0 for the oldest (default: %(default)s)")
-    p.add_argument("--base-delay", type=int, default=d.base_delay, metavar="D",
-                   help=f"take base actions D steps ahead in each chunk (default: {SIM_BASE_DELAY} in sim for a "
-                        f"mobile task, the measured lag of its base; 0 for a static one; {ROBOT_BASE_DELAY} on the "
-                        "robot)")
-    p.add_argument("--seed", type=int, default=d.seed, help="first scene seed; training seeds are skipped "
-                                                            "(default: %(default)s)")
-    p.add_argument("--training-seeds", action="store_true",
-                   help="diagnosis: roll out in the scenes of the policy's own training episodes instead of "
-                        "unseen ones, to tell a poor fit from poor generalization")
-    p.add_argument("--max-steps", type=int, default=d.max_steps, metavar="T",
-                   help="steps per trial (default: the task's episode length)")
-    p.add_argument("--videos", type=int, default=d.videos, metavar="N",
-                   help="mp4s of the first N trials (default: %(default)s)")
-    p.add_argument("--out", default=d.out, metavar="DIR",
-                   help="output folder (default: <ckpt folder>/eval_<task>, or runs/replay_<task>)")
-    p.add_argument("--device", default=d.device, help="where the policy runs (default: %(default)s)")
-    p.add_argument("--precision", default=d.precision, choices=["fp32", "bf16", "auto"],
-                   help="the policy's arithmetic: bf16 casts its weights once; auto: bf16 where the hardware "
-                        "computes it natively (default: %(default)s)")
-    p.add_argument("--workers", type=int, default=d.workers, metavar="N",
-                   help="sim: run trials in N processes at once; the same outcome per seed as with one "
-                        "(default: %(default)s)")
-    p.add_argument("--threads", type=int, default=d.threads, metavar="N",
-                   help="sim: torch threads of the policy in each trial process, the same whatever --workers, so "
-                        "that a seed's outcome does not depend on it (default: %(default)s)")
-    p.add_argument("--warmup", type=int, default=d.warmup, help="untimed policy queries first "
-                                                                "(default: %(default)s)")
-    p.add_argument("--blocking-queries", dest="background", action="store_false",
-                   help="robot: run each policy query inside the control loop, which waits for it (the policy runs "
-                        "in a worker thread by default, so the loop keeps 50 Hz)")
-    p.add_argument("--query-lead", type=int, default=d.query_lead, metavar="N",
-                   help="robot: issue each background query N steps early (default: the slowest warm-up query "
-                        "after the first, in steps, plus one; ensembling takes chunks as they land)")
-    p.add_argument("--config", default=d.config, metavar="FILE",
-                   help="robot: configuration file (default: robot.json if present)")
-    p.add_argument("--stages", nargs="+", default=d.stages, metavar="NAME",
-                   help="robot: the sub-tasks, in order, that the operator judges (default: the task as one)")
-    p.add_argument("--replay-noise-seed", type=_noise_seed, default=d.replay_noise_seed, metavar="N",
-                   help="base noise seed of replay i: N + i, or 'recorded' for the recording's own "
-                        "(default: fresh seeds, so the base errs differently)")
+    cli.add_field(chunking, Config, "query_every", metavar="Q")
+    cli.add_field(chunking, Config, "temporal_ensemble")
+    add("ensemble_m", metavar="M")
+    add("base_delay", metavar="D")
+    add("seed")
+    add("training_seeds")
+    add("max_steps", metavar="T")
+    add("videos", metavar="N")
+    add("out", metavar="DIR")
+    add("device")
+    add("precision", choices=["fp32", "bf16", "auto"])
+    add("workers", metavar="N")
+    add("threads", metavar="N")
+    add("warmup")
+    add("background", "--blocking-queries", action="store_false",
+        help="robot: run each policy query inside the control loop, which waits for it (the policy runs in a "
+             "worker thread by default, so the loop keeps 50 Hz)")
+    add("query_lead", metavar="N")
+    add("config", metavar="FILE")
+    add("stages", metavar="NAME")
+    add("replay_noise_seed", type=_noise_seed, metavar="N")
+    return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> Config:
+    p = build_parser()
     args = p.parse_args(argv)
     if not args.robot and not args.ckpt and not args.replay:
         p.error("give --ckpt FILE to evaluate a policy, or --replay FILE to replay an episode")

@@ -1351,22 +1351,29 @@ def _expert_stats(task: str, seeds: range, cameras: tuple[str, ...], image_size)
             reached.tolist(), strict=True)), "ms_per_step": 1000 * (time.perf_counter() - t0) / steps}
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one subcommand per diagnosis, every flag with its help."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub = ap.add_subparsers(dest="cmd", required=True, help="what to show")
     p = sub.add_parser("list", help="tasks, their layout, stages and episode length")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the tasks as JSON")
     p = sub.add_parser("expert", help="success of the scripted expert over seeds (stage by stage)")
-    p.add_argument("--task", default="all")
-    p.add_argument("--seeds", type=int, default=50)
-    p.add_argument("--start", type=int, default=0, help="first seed")
+    p.add_argument("--task", default="all", help="a task, or all of them (default: %(default)s)")
+    p.add_argument("--seeds", type=int, default=50, help="scene seeds to run (default: %(default)s)")
+    p.add_argument("--start", type=int, default=0, help="first seed (default: %(default)s)")
     p.add_argument("--render", action="store_true", help="render the three cameras (to time a full step)")
-    p.add_argument("--image-size", type=int, nargs=2, default=(120, 160), metavar=("H", "W"))
+    p.add_argument("--image-size", type=int, nargs=2, default=(120, 160), metavar=("H", "W"),
+                   help="camera resolution with --render (default: %(default)s)")
     p = sub.add_parser("drift", help="open-loop replay error after a 180-degree, 1 m radius turn of the base")
-    p.add_argument("--replays", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+    p.add_argument("--replays", type=int, default=20, help="replays, each with other base noise (default: "
+                                                           "%(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed of the turn (default: %(default)s)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
 
     if args.cmd == "list":
         rows = [{"task": t.name, "layout": t.layout, "stages": list(t.stages), "episode_len": t.episode_len,

@@ -25,6 +25,7 @@ the next seed is tried, until --episodes successes are written or --max-tries at
 """
 
 import argparse
+import functools
 import os
 import select
 import sys
@@ -39,6 +40,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+import cli
 from dynamixel import HardwareError
 from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter
 from robot import EPISODE_LEN, ConfigError, MobileAloha, Pacer, TracerError, load_config
@@ -49,19 +51,25 @@ from sim_env import SimEnv
 class Config:
     task: str = "transfer_cube"               # task to record (sim: a key of sim_env.TASKS; robot: a name)
     episodes: int = 50                        # episodes to write (sim: successful ones)
-    out: str | None = None                    # output folder; None means data/<task>
+    out: str | None = None                    # output folder (the episodes and config.json); None: data/<task>
     sim: bool = False                         # record in the PyBullet sim (the scripted expert unless --leaders)
     leaders: bool = False                     # sim: the real leader arms drive the sim, the base from the keyboard
-    config: str | None = None                 # robot configuration (robot.py); None: robot.json if present
+                                              # (w/a/s/d, space stops)
+    config: str | None = None                 # robot configuration file (python robot.py config writes one);
+                                              # None: robot.json if present
     replay: str | None = None                 # episode file to replay on the robot instead of recording
-    sleep: bool = False                       # park the arms in their rest pose and exit
-    seed: int = 0                             # sim: attempt i uses scene seed seed + i
+    sleep: bool = False                       # park the arms in their rest pose, torque off, and exit
+    seed: int = 0                             # sim: attempt i uses scene seed SEED + i
     image_size: tuple[int, int] = (120, 160)  # sim camera resolution (H, W); rendering dominates the cost
     cameras: tuple[str, ...] = CAMERA_NAMES   # sim: cameras to render and record (fewer record faster)
     park_error: tuple[float, float, float] | None = None  # sim, mobile task: how far off its goal the expert
-                                              # parks, at most (m along, m across, rad); None: sim_env.PARK_ERROR
-    park_push: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sim, mobile task: how far a push moves the parked
-                                              # base, at most (m along, m across, rad), left out of its labels
+                                              # parks, at most, drawn per scene (m along, m across, rad); None:
+                                              # sim_env.PARK_ERROR
+    park_push: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sim, mobile task: once parked, the base is pushed
+                                              # off by up to this, drawn per scene (m along, m across, rad), and
+                                              # the expert goes on from there; the base labels leave the push
+                                              # out, so the arms learn to reach from imperfect stops while the
+                                              # base learns to stop square
     raw: bool = False                         # store raw frames instead of compressed ones
     image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
                                               # sim, whose small renders JPEG blurs, jpeg on the robot
@@ -69,7 +77,9 @@ class Config:
     max_tries: int | None = None              # attempts before giving up; None means 2 * episodes + 5
     episode_len: int | None = None            # steps per episode; None: the sim task's own, 1000 on the robot
     min_hz: float = 30.0                      # loop rate below which an episode is offered for re-recording
-    on_fault: str = "save"                    # after a hardware fault: "save" the episode so far, or "discard"
+                                              # (0: never)
+    on_fault: str = "save"                    # after a hardware fault: "save" the episode so far (marked partial),
+                                              # or "discard" it
     base_label: str = "measured"              # sim: base_action is the base's measured velocity, as on the robot,
                                               # or the expert's velocity "command"
 
@@ -208,8 +218,15 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
     if rerecord(stats, min_hz) says so. Ctrl-C leaves nothing of the episode on disk and propagates. A
     HardwareError makes the robot hold (robot.hold(), where it has one), keeps the episode so far marked
     partial when cfg.on_fault is "save", and is raised again as RecordingFault. Finished episodes stay.
+    The first episode kept writes cfg to cfg.out_dir/config.json; a session that keeps none leaves no file.
     """
     session = Session()
+
+    def keep(path: Path) -> None:
+        if not session.files:  # the folder now holds this session's episodes: say how they were recorded
+            cli.save_config(cfg, cfg.out_dir)
+        session.files.append(path)
+
     codec = cfg.image_codec or ("png" if sim else "jpeg")
     bar = tqdm(total=cfg.episodes, desc=cfg.task, unit="episode")
     try:
@@ -233,14 +250,14 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
                 if realtime and stats.hz < cfg.min_hz and rerecord(stats, cfg.min_hz):
                     session.rerecorded += stats.success is not False
                 elif stats.success is not False or cfg.keep_failed:
-                    session.files.append(writer.close())
+                    keep(writer.close())
             except HardwareError as fault:
                 problems = robot.hold() if hasattr(robot, "hold") else []
                 path = None
                 if cfg.on_fault == "save" and len(writer):
                     writer.attrs.update(partial=True, fault=str(fault))
                     path = writer.close()
-                    session.files.append(path)
+                    keep(path)
                 raise RecordingFault(fault, path, problems) from fault
             except BaseException:
                 if hasattr(robot, "hold"):  # Ctrl-C on the robot: stop the base, catch the leaders
@@ -446,52 +463,39 @@ class BaseKeys:
 # command line
 
 
-def parse_args(argv: Sequence[str] | None = None) -> Config:
-    d = Config()
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one flag per Config field, its default and help from the dataclass."""
     p = argparse.ArgumentParser(description="Record ALOHA episodes by whole-body teleoperation of the real robot, "
                                             "or in the PyBullet sim (--sim) with the scripted expert or the real "
                                             "leader arms; replay an episode on the robot, or park the arms.")
-    p.add_argument("--task", default=d.task, help="task to record (default: %(default)s)")
-    p.add_argument("--episodes", type=int, default=d.episodes, help="episodes to write (sim: successful ones; "
-                                                                    "default: %(default)s)")
-    p.add_argument("--out", default=d.out, metavar="DIR", help="output folder (default: data/<task>)")
-    p.add_argument("--config", default=d.config, metavar="FILE",
-                   help="robot configuration (python robot.py config writes one; default: robot.json if present)")
-    p.add_argument("--replay", default=d.replay, metavar="FILE", help="replay this episode on the robot")
-    p.add_argument("--sleep", action="store_true", help="park the arms in their rest pose, torque off")
-    p.add_argument("--sim", action="store_true", help="record in the PyBullet sim")
-    p.add_argument("--leaders", action="store_true", help="sim: the real leader arms drive the sim; the base "
-                                                          "from the keyboard (w/a/s/d, space stops)")
-    p.add_argument("--seed", type=int, default=d.seed, help="sim: attempt i uses scene seed SEED + i "
-                                                            "(default: %(default)s)")
-    p.add_argument("--image-size", type=int, nargs=2, default=d.image_size, metavar=("H", "W"),
-                   help="sim camera resolution (default: %(default)s)")
-    p.add_argument("--cameras", nargs="+", choices=CAMERA_NAMES, default=d.cameras, metavar="CAM",
-                   help="sim: cameras to render and record, fewer record faster (default: %(default)s)")
-    p.add_argument("--park-error", type=float, nargs=3, default=d.park_error, metavar=("ALONG", "ACROSS", "YAW"),
-                   help="sim, mobile task: how far off its goal the expert parks, at most, drawn per scene (m, m, "
-                        "rad; default: sim_env.PARK_ERROR)")
-    p.add_argument("--park-push", type=float, nargs=3, default=d.park_push, metavar=("ALONG", "ACROSS", "YAW"),
-                   help="sim, mobile task: once parked, the base is pushed off by up to this, drawn per scene (m, m, "
-                        "rad), and the expert goes on from there; the base labels leave the push out, so the arms "
-                        "learn to reach from imperfect stops while the base learns to stop square (default: none)")
-    p.add_argument("--raw", action="store_true", help="store raw frames instead of compressed ones")
-    p.add_argument("--image-codec", choices=("jpeg", "png"), default=d.image_codec,
-                   help="how frames are compressed: jpeg (quality 50, as ALOHA) or png (lossless) (default: png in "
-                        "sim, where JPEG blurs small objects out of small renders; jpeg on the robot)")
-    p.add_argument("--keep-failed", action="store_true", help="sim: also write episodes that failed")
-    p.add_argument("--max-tries", type=int, default=d.max_tries, metavar="M",
-                   help="attempts before giving up (default: 2 * episodes + 5)")
-    p.add_argument("--episode-len", type=int, default=d.episode_len, metavar="T",
-                   help=f"steps per episode (default: the sim task's own; {EPISODE_LEN} on the robot)")
-    p.add_argument("--min-hz", type=float, default=d.min_hz, metavar="HZ",
-                   help="offer to re-record an episode whose loop ran slower (default: %(default)s; 0: never)")
-    p.add_argument("--base-label", choices=("measured", "command"), default=d.base_label,
-                   help="sim: label base_action with the base's measured velocity, as on the robot, or with the "
-                        "velocity command (default: %(default)s)")
-    p.add_argument("--on-fault", choices=("save", "discard"), default=d.on_fault,
-                   help="after a hardware fault, save the episode so far marked partial, or drop it "
-                        "(default: %(default)s)")
+    add = functools.partial(cli.add_field, p, Config)
+    add("task")
+    add("episodes")
+    add("out", metavar="DIR")
+    add("config", metavar="FILE")
+    add("replay", metavar="FILE")
+    add("sleep")
+    add("sim")
+    add("leaders")
+    add("seed")
+    add("image_size", metavar=("H", "W"))
+    add("cameras", choices=CAMERA_NAMES, metavar="CAM")
+    add("park_error", metavar=("ALONG", "ACROSS", "YAW"))
+    add("park_push", metavar=("ALONG", "ACROSS", "YAW"))
+    add("raw")
+    add("image_codec", choices=("jpeg", "png"))
+    add("keep_failed")
+    add("max_tries", metavar="M")
+    add("episode_len", metavar="T")
+    add("min_hz", metavar="HZ")
+    add("base_label", choices=("measured", "command"))
+    add("on_fault", choices=("save", "discard"))
+    return p
+
+
+def parse_args(argv: Sequence[str] | None = None) -> Config:
+    d = Config()
+    p = build_parser()
     args = p.parse_args(argv)
     for name in ("episodes", "max_tries", "episode_len"):
         value = getattr(args, name)
@@ -509,10 +513,6 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
         p.error(f"--park-push is 3 values >= 0 for the sim's expert, got {args.park_push}")
     if tuple(args.cameras) != d.cameras and not args.sim:
         p.error("--cameras picks the sim's cameras; the robot records the cameras its configuration names")
-    args.image_size, args.cameras = tuple(args.image_size), tuple(args.cameras)
-    if args.park_error is not None:
-        args.park_error = tuple(args.park_error)
-    args.park_push = tuple(args.park_push)
     return Config(**vars(args))
 
 

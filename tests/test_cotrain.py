@@ -253,6 +253,20 @@ def test_torchrun_two_cpu_processes_write_one_checkpoint(data, tmp_path):
     assert len(rows) == 4  # one log, written by rank 0
 
 
+def test_the_stops_arms_reached_from_are_the_parking_error_widened_by_the_push(tmp_path):
+    """evaluate.py's parking yardstick comes from this: a push left out would call stops inside the arms'
+    demonstrated range outside it."""
+    folder = write_episodes(tmp_path / "mobile", 3, 12, base=True, offset=0.0)
+    for i, attrs in enumerate(({"park_error": [0.0, 0.0, 0.0], "park_push": [0.02, 0.08, 0.1]},
+                               {"park_error": [0.0, 0.0, 0.0], "park_push": [0.02, 0.08, 0.1]},
+                               {"park_error": [0.02, 0.04, 0.06]})):  # recorded before pushes existed
+        with h5py.File(folder / f"episode_{i}.hdf5", "a") as f:
+            f.attrs.update(attrs)
+    ds = EpisodeSet([str(folder)])
+    assert ds.park_errors[:2] == [pytest.approx((0.02, 0.08, 0.1))] * 2
+    assert ds.park_errors[2] == pytest.approx((0.02, 0.04, 0.06))
+
+
 def test_partial_episodes_are_skipped(tmp_path, capsys):
     folder = write_episodes(tmp_path / "mobile", 3, 12, base=True, offset=0.0)
     with h5py.File(folder / "episode_1.hdf5", "a") as f:  # as teleop.py marks an episode a fault cut short

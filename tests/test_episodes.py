@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import av
 import cv2
 import h5py
 import numpy as np
@@ -457,6 +458,11 @@ def test_cli_info_and_video(tmp_path):
     ok, frame = video.read()
     video.release()
     assert ok and frame.shape == (H, 3 * W, 3)
+    with av.open(str(mp4)) as container:  # what browsers play: H.264 in yuv420p, frames stamped i / fps
+        stream = container.streams.video[0]
+        assert (stream.codec_context.name, stream.codec_context.pix_fmt) == ("h264", "yuv420p")
+        times = [frame.time for frame in container.decode(stream)]
+    assert times == pytest.approx(np.arange(12) * 0.02, abs=1e-4)
 
     out = tmp_path / "videos" / "clip.mp4"
     out.parent.mkdir()

@@ -475,6 +475,8 @@ def test_cli_with_a_checkpoint(policy, monkeypatch, tmp_path, capsys):
     results = json.loads((tmp_path / "run" / "eval_transfer_cube" / "results.json").read_text())
     assert results["checkpoint"] == str(ckpt) and results["trials"][0]["length"] == 20
     assert results["execution"]["query_every"] == 1 and results["latency"]["queries"] == 20
+    config = json.loads((tmp_path / "run" / "eval_transfer_cube" / "config.json").read_text())
+    assert config == dataclasses.asdict(evaluate.parse_args(args))  # the whole configuration, beside results.json
 
     assert evaluate.main([*args[:-2], "--base-delay", "4"]) == 2  # a delay as long as the chunk
     assert "base_delay must be in 0..3" in capsys.readouterr().err

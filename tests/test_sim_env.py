@@ -127,6 +127,66 @@ def test_observation_layout_and_cameras():
         env.close()
 
 
+def test_a_push_slides_the_base_by_its_offset_and_stays_out_of_the_measured_velocity():
+    """The push must land where asked and leave base_vel (the label's source) at zero: a push that showed in
+    the labels would teach the policy's base to drive off square, which is what it is there to avoid."""
+    env = SimEnv("open_drawer", cameras=(), base=BaseModel(noise=False))
+    try:
+        env.reset(seed=0)
+        hold = env.hold_action()
+        x0, y0, yaw0 = env.base_pose()
+        env.push((0.02, -0.06, 0.1), steps=20)
+        speeds = []
+        for _ in range(20):
+            obs = env.step(hold)
+            speeds.append(np.abs(obs["base_vel"]).max())
+            joint_speed = np.abs([s[1] for s in pb.getJointStates(env.robot, env.base_joints,
+                                                                   physicsClientId=env.client)]).max()
+        assert joint_speed > 0.1, "the base did not move during the push"
+        for _ in range(5):
+            speeds.append(np.abs(env.step(hold)["base_vel"]).max())
+        assert max(speeds) < 0.01, speeds
+        x, y, yaw = env.base_pose()
+        c, s = np.cos(yaw0), np.sin(yaw0)
+        moved = (c * (x - x0) + s * (y - y0), -s * (x - x0) + c * (y - y0), yaw - yaw0)
+        np.testing.assert_allclose(moved, (0.02, -0.06, 0.1), atol=0.005)
+        assert env._push_steps == 0 and not np.any(env._push)  # over: the base is its drive's again
+        with pytest.raises(ValueError, match="park_push must be 3 values >= 0"):
+            SimEnv("open_drawer", cameras=(), park_push=(0.0, -0.1, 0.0))
+    finally:
+        env.close()
+    static = SimEnv("transfer_cube", cameras=())
+    try:
+        static.reset(seed=0)
+        with pytest.raises(ValueError, match="no mobile base to push"):
+            static.push((0.0, 0.05, 0.0))
+    finally:
+        static.close()
+
+
+def test_a_pushed_expert_goes_on_from_where_it_was_pushed_and_its_scene_is_unchanged():
+    square, pushed = SimEnv("open_drawer", cameras=(), park_error=(0, 0, 0)), \
+        SimEnv("open_drawer", cameras=(), park_error=(0, 0, 0), park_push=(0.02, 0.08, 0.1))
+    try:
+        a, b = square.reset(seed=1), pushed.reset(seed=1)
+        np.testing.assert_array_equal(a["qpos"], b["qpos"])
+        assert square.task.park_push is None  # no bound, no draw: earlier recordings' scenes are drawn as before
+        push = pushed.task.park_push
+        assert np.all(np.abs(push) <= (0.02, 0.08, 0.1)) and abs(push[1]) > 0.04, push
+        stop, goal = parked_pose(pushed), pushed.task.park_goal(pushed)
+        off = sim_env.park_offset(goal, stop)
+        # the square stop is within about 1 cm and 0.02 rad of its goal, and the push adds its offset to it
+        assert np.all(np.abs(np.subtract(off, push)) <= (0.015, 0.015, 0.025)), (off, push)
+        for _ in range(pushed.episode_len):
+            pushed.step(pushed.expert())
+            if pushed.success:
+                break
+        assert pushed.success, f"the expert failed after its push, at stage {pushed.stage}"
+    finally:
+        square.close()
+        pushed.close()
+
+
 def test_a_wider_parking_error_scales_the_same_draws_and_leaves_the_scene():
     default, wide = SimEnv("open_drawer", cameras=()), SimEnv("open_drawer", cameras=(), park_error=(0.02, 0.08, 0.1))
     try:

@@ -1,5 +1,6 @@
 """Tests for teleop.py: the obs-before-action pairing, keeping and dropping episodes, pacing, errors, the CLI."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -119,7 +120,8 @@ def test_episodes_without_a_verdict_are_kept(tmp_path):
     robot = FakeRobot(success=None)  # the real robot: the operator decides, so every episode counts
     session = teleop.record_session(robot, policy_for(robot), session_cfg(tmp_path, episodes=2), 5,
                                     {"task": "fake"}, sim=False, realtime=False)
-    assert session.successes == 2 and files_in(tmp_path) == ["episode_0.hdf5", "episode_1.hdf5"]
+    assert session.successes == 2 and files_in(tmp_path) == ["config.json", "episode_0.hdf5", "episode_1.hdf5"]
+    assert json.loads((tmp_path / "config.json").read_text())["episodes"] == 2  # how the folder was recorded
     with Episode(tmp_path / "episode_1.hdf5") as ep:
         assert ep.sim is False and "success" not in ep.attrs and "seed" not in ep.attrs
 
@@ -137,7 +139,7 @@ def test_cli_keeps_failed_expert_episodes_when_asked(tmp_path):
     rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--max-tries", "2", "--seed", "4",
                       "--episode-len", "20", "--keep-failed", "--out", str(tmp_path), *TINY])
     assert rc == 1  # still fewer successes than asked for
-    assert files_in(tmp_path) == ["episode_0.hdf5", "episode_1.hdf5"]
+    assert files_in(tmp_path) == ["config.json", "episode_0.hdf5", "episode_1.hdf5"]
     for i in range(2):
         with Episode(tmp_path / f"episode_{i}.hdf5") as ep:
             assert len(ep) == 20 and ep.attrs["success"] is False and ep.attrs["seed"] == 4 + i
@@ -162,7 +164,7 @@ def test_ctrl_c_drops_the_current_episode_and_keeps_finished_ones(tmp_path, monk
     monkeypatch.setattr(teleop, "SimEnv", sim_that_raises(KeyboardInterrupt(), seed=1, t=5))
     rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "3", "--episode-len", "10",
                       "--keep-failed", "--out", str(tmp_path), *TINY])
-    assert rc == 130 and files_in(tmp_path) == ["episode_0.hdf5"]
+    assert rc == 130 and files_in(tmp_path) == ["config.json", "episode_0.hdf5"]
     assert "interrupted" in capsys.readouterr().err
 
 
@@ -210,7 +212,7 @@ def recorded(tmp_path_factory):
 def test_cli_records_successful_episodes(recorded):
     out, result = recorded
     assert result.returncode == 0, result.stderr
-    assert files_in(out) == ["episode_0.hdf5", "episode_1.hdf5"]
+    assert files_in(out) == ["config.json", "episode_0.hdf5", "episode_1.hdf5"]
     assert "2/2 attempts succeeded" in result.stdout and "bytes" in result.stdout
     check = subprocess.run([sys.executable, "episodes.py", "check", out], cwd=REPO, capture_output=True,
                            text=True, timeout=60)
