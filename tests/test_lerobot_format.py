@@ -293,3 +293,21 @@ def test_the_cli_exports_and_imports(source, tmp_path):
     assert len(list((tmp_path / "back").glob("episode_*.hdf5"))) == 3
     result = cli("import-lerobot", tmp_path / "ds", tmp_path / "back")
     assert result.returncode == 1 and "already exists" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_a_dataset_lerobot_itself_wrote_imports(tmp_path):
+    """tests/data/lerobot_v30_made: written by lerobot 0.4.2 (its README says how), AV1 video and PNG images in
+    the parquet, 14-D actions, two tasks: the format as lerobot writes it, not as our exporter does."""
+    import_lerobot(ROOT / "tests/data/lerobot_v30_made", tmp_path / "back", image_codec="png")
+    y, x = np.mgrid[:48, :64]
+    for e, T in enumerate((15, 9)):
+        with Episode(tmp_path / f"back/episode_{e}.hdf5") as ep:
+            assert len(ep) == T and ep.attrs["task"] == f"task {e}" and not ep.sim
+            np.testing.assert_allclose(ep.qpos, np.repeat(e + np.arange(T)[:, None] / 100, 14, 1), rtol=1e-6)
+            np.testing.assert_allclose(ep.action[:, :14], -ep.qpos, rtol=1e-6)
+            assert not np.any(ep.action[:, 14:]) and not np.any(ep.qvel)
+            for t in range(T):
+                img = np.stack([x * 3, y * 4, np.full_like(x, 40 + 9 * t)], -1)
+                assert np.abs(ep.image("cam_high", t).astype(int) - img).mean() < 4, (e, t)
+                assert abs(ep.image("cam_high", t)[..., 2].mean() - img[..., 2].mean()) < 3, (e, t)
+                np.testing.assert_array_equal(ep.image("cam_low", t), img[::-1])
