@@ -311,3 +311,29 @@ def test_a_dataset_lerobot_itself_wrote_imports(tmp_path):
                 assert np.abs(ep.image("cam_high", t).astype(int) - img).mean() < 4, (e, t)
                 assert abs(ep.image("cam_high", t)[..., 2].mean() - img[..., 2].mean()) < 3, (e, t)
                 np.testing.assert_array_equal(ep.image("cam_low", t), img[::-1])
+
+
+def test_files_roll_over_between_episodes_and_read_back(source, tmp_path, monkeypatch):
+    """Past the size limits a new data or video file starts (with its own timestamps from 0); a writer that
+    kept one file, or an importer that read only the first, fails here."""
+    import lerobot_format
+
+    monkeypatch.setattr(lerobot_format, "DATA_FILE_MB", 0)
+    monkeypatch.setattr(lerobot_format, "VIDEO_FILE_MB", 0)
+    export_lerobot(source, tmp_path / "ds")
+    episodes = pq.read_table(tmp_path / "ds/meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    key = "observation.images.cam_high"
+    assert [(r["data/file_index"], r[f"videos/{key}/file_index"]) for r in episodes] == [(0, 0), (1, 1), (2, 2)]
+    assert [r[f"videos/{key}/from_timestamp"] for r in episodes] == [0.0, 0.0, 0.0]
+    for e, T in enumerate(LENGTHS):
+        data = pq.read_table(tmp_path / f"ds/data/chunk-000/file-{e:03d}.parquet")
+        assert data.column("index").to_pylist() == list(range(sum(LENGTHS[:e]), sum(LENGTHS[:e + 1])))
+        with av.open(str(tmp_path / f"ds/videos/{key}/chunk-000/file-{e:03d}.mp4")) as container:
+            assert container.streams.video[0].frames in (0, T)  # 0: the muxer did not count them
+            assert len(list(container.decode(video=0))) == T
+    import_lerobot(tmp_path / "ds", tmp_path / "back")
+    for e in range(3):
+        with Episode(source / f"episode_{e}.hdf5") as a, Episode(tmp_path / f"back/episode_{e}.hdf5") as b:
+            np.testing.assert_array_equal(a.qpos, b.qpos)
+            last = len(a) - 1
+            assert abs(b.image("cam_high", last)[..., 2].mean() - a.image("cam_high", last)[..., 2].mean()) < 3
