@@ -405,6 +405,7 @@ class LoadedPolicy:
         # the expert's parking-error bound its demonstrations were recorded with (None: unrecorded, or mixed)
         self.park_error = tuple(ckpt["park_error"]) if ckpt.get("park_error") else None
         self.step = int(ckpt.get("step", 0))
+        self.train_config = dict(ckpt.get("train_config") or {})  # the TrainConfig it was trained with
         self.stats = {k: v.numpy() for k, v in ckpt["stats"].items()}
         self.augmented = bool(ckpt.get("augment", False))  # trained on augment_images: show it the centre crop
         self.action_norm = getattr(self.model, "action_normalization", "meanstd")

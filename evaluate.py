@@ -240,7 +240,8 @@ def success_table(records: Sequence[dict], stage_names: Sequence[str]) -> dict:
     return {"stages": rows, "whole_task": whole}
 
 
-def _cell(entry: dict) -> str:
+def success_cell(entry: dict) -> str:
+    """A table cell: rate in %, (successes/attempts) and [the 95% Wilson interval in %]; "-" unattempted."""
     if entry["rate"] is None:
         return "-"
     lo, hi = entry["ci95"]
@@ -251,7 +252,7 @@ def markdown_table(table: dict, label: str = "success %") -> str:
     """The table as Markdown: one column per sub-task, then the whole task, as in the paper; each cell is the
     rate in %, (successes/attempts) and [the 95% Wilson interval in %]."""
     names = [row["name"] for row in table["stages"]] + ["*Whole task*"]
-    cells = [_cell(row) for row in table["stages"]] + [f"**{_cell(table['whole_task'])}**"]
+    cells = [success_cell(row) for row in table["stages"]] + [f"**{success_cell(table['whole_task'])}**"]
     return "\n".join([f"| | {' | '.join(names)} |", "|---" * (len(names) + 1) + "|",
                       f"| {label} | {' | '.join(cells)} |"])
 
@@ -696,12 +697,21 @@ def _run_parallel(cfg: Config, seeds: list[int]) -> tuple[list[dict], Timing]:
     return sorted(records, key=lambda r: r["trial"]), timing
 
 
+# the settings of cotrain.TrainConfig that results.json repeats
+TRAINING_KEYS = ("policy", "preset", "steps", "pretrain_steps", "batch_size", "lr", "lr_schedule", "static_prob",
+                 "shared_backbone", "image_size", "cameras", "augment", "precision", "seed")
+
+
 def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, max_steps: int) -> dict:
     """What was evaluated and how its chunks were executed, for the results."""
     return {
         "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
         "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
-                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size)},
+                   "camera_names": list(policy.camera_names), "image_size": list(policy.image_size),
+                   # how it was trained, so a table of runs can tell them apart (no folders: they are this
+                   # machine's)
+                   "training": {k: v for k, v in (getattr(policy, "train_config", None) or {}).items()
+                                if k in TRAINING_KEYS}},
         "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
                       "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
                       "base_delay": executor.base_delay, "max_steps": max_steps},

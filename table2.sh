@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# The paper's Table 2 in sim: ACT, Diffusion Policy and VINN + chunking, each co-trained (static prob 0.5) and
+# not (0), on transfer_cube (co-trained with insertion's demonstrations) and open_drawer (with
+# transfer_cube's), every run on the same demonstrations of its task and evaluated on the same unseen seeds.
+# Each run is sim_pipeline.sh with RESULTS=results/table2/<task>_<policy>_<cotrained|mobile_only>_s<seed>; a run
+# whose results.json exists is skipped, so the script can be run again (in another session) to finish the
+# table, and the table (results/table2/README.md, tables.py) is rebuilt after every run.
+#   bash table2.sh                                  # everything: 12 trainings, hours on two CPU cores
+#   TASKS=transfer_cube POLICIES=act bash table2.sh # a part of it
+set -euo pipefail
+{
+cd "$(dirname "$0")"
+PY=${PYTHON:-python}
+TASKS=${TASKS:-"transfer_cube open_drawer"}
+POLICIES=${POLICIES:-"act diffusion vinn"}
+STATIC_PROBS=${STATIC_PROBS:-"0.5 0"}
+SEED=${SEED:-0}
+EPISODES=${EPISODES:-50}               # demonstrations of each task, and of its static task
+SIZE=${SIZE:-"120 160"}
+CAMERAS=${CAMERAS:-cam_high}
+TRIALS=${TRIALS:-50}
+STEPS_ACT=${STEPS_ACT:-12000}          # training steps per policy class (VINN's are BYOL steps)
+STEPS_DIFFUSION=${STEPS_DIFFUSION:-12000}
+STEPS_VINN=${STEPS_VINN:-4000}
+PARK_PUSH=${PARK_PUSH:-}               # open_drawer's demonstrations (see sim_pipeline.sh)
+PARK_ERROR=${PARK_ERROR:-}
+OUT=${OUT:-runs/table2}                # datasets and checkpoints (not in git)
+RESULTS_ROOT=${RESULTS_ROOT:-results/table2}
+
+static_task() { if [ "$1" = transfer_cube ]; then echo insertion; else echo transfer_cube; fi; }
+steps_of() { case "$1" in act) echo "$STEPS_ACT";; diffusion) echo "$STEPS_DIFFUSION";; *) echo "$STEPS_VINN";; esac; }
+
+mkdir -p "$RESULTS_ROOT"
+for task in $TASKS; do
+    data=$OUT/$task/data   # recorded by the first run of the task, reused by the others
+    for policy in $POLICIES; do
+        for p in $STATIC_PROBS; do
+            if [ "$p" = 0 ]; then how=mobile_only; else how=cotrained; fi
+            results=$RESULTS_ROOT/${task}_${policy}_${how}_s$SEED
+            if [ -f "$results/results.json" ]; then
+                echo "skipping $results: done"
+                continue
+            fi
+            reuse=()
+            if [ -d "$data/$task" ]; then reuse=(DATA="$data"); fi
+            echo "=== $task, $policy, static prob $p, seed $SEED -> $results"
+            env "${reuse[@]}" PYTHON="$PY" TASK="$task" STATIC_TASK="$(static_task "$task")" EPISODES="$EPISODES" \
+                STATIC_EPISODES="$EPISODES" SIZE="$SIZE" CAMERAS="$CAMERAS" POLICY="$policy" \
+                STEPS="$(steps_of "$policy")" STATIC_PROB="$p" SEED="$SEED" TRIALS="$TRIALS" \
+                PARK_ERROR="$PARK_ERROR" PARK_PUSH="$PARK_PUSH" OUT="$OUT/$task/$policy-$how-s$SEED" \
+                RESULTS="$results" bash sim_pipeline.sh
+            if [ ! -d "$data/$task" ]; then   # keep this run's recording for the task's other runs
+                rm -rf "$data" && mv "$OUT/$task/$policy-$how-s$SEED/data" "$data"
+            fi
+            $PY tables.py "$RESULTS_ROOT" --out "$RESULTS_ROOT/README.md" > /dev/null
+        done
+    done
+done
+$PY tables.py "$RESULTS_ROOT" --out "$RESULTS_ROOT/README.md"
+exit
+}

@@ -1,0 +1,42 @@
+import json
+
+import pytest
+
+import tables
+from evaluate import success_table
+
+
+def write_run(folder, kind, static_prob, seed, stages_reached, names=("navigate", "grasp"), train_s=600):
+    """A results.json as evaluate.py writes one (the keys tables.py reads), and sim_pipeline.sh's times.json."""
+    records = [{"stage": s, "success": s == len(names)} for s in stages_reached]
+    folder.mkdir(parents=True)
+    (folder / "results.json").write_text(json.dumps({
+        "mode": "policy", "task": "open_drawer", "latency": {"mean_ms": 31.7},
+        "policy": {"kind": kind, "step": 100, "training": {"static_prob": static_prob, "seed": seed}},
+        **success_table(records, names)}))
+    (folder / "times.json").write_text(json.dumps({"collect_s": 60, "train_s": train_s, "evaluate_s": 30}))
+
+
+def test_one_row_per_run_in_the_papers_order_with_its_cells_and_costs(tmp_path):
+    write_run(tmp_path / "od_vinn_mobile_only_s0", "vinn", 0.0, 0, [0, 1, 2])
+    write_run(tmp_path / "od_act_mobile_only_s0", "act", 0.0, 0, [2, 2, 1, 0])
+    write_run(tmp_path / "od_act_cotrained_s0", "act", 0.5, 0, [2, 2, 2, 1], train_s=4800)
+    out = tmp_path / "README.md"
+    assert tables.main([str(tmp_path), "--out", str(out)]) == 0
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert [r.split(" | ")[:2] for r in rows] == [["| ACT", "yes (0.5)"], ["| ACT", "no"],
+                                                   ["| VINN + chunking", "no"]]
+    assert "| 75 (3/4) [30-95] |" in rows[0] and "| 80 | 32 |" in rows[0]  # grasp, then minutes and ms
+    assert "[od_act_cotrained_s0](od_act_cotrained_s0/results.md)" in rows[0]
+    assert "**33 (1/3) [6-79]**" in rows[2]
+    saved = json.loads(out.with_suffix(".json").read_text())
+    assert len(saved) == 3 and {r["kind"] for r in saved} == {"act", "vinn"}
+
+
+def test_runs_whose_sub_tasks_differ_are_not_put_in_one_table(tmp_path):
+    write_run(tmp_path / "a", "act", 0.5, 0, [1])
+    write_run(tmp_path / "b", "act", 0.0, 0, [1], names=("navigate", "open"))
+    with pytest.raises(ValueError, match="sub-tasks differ"):
+        tables.comparison_table(tables.find_runs([tmp_path]))
+    with pytest.raises(ValueError, match="no results.json"):
+        tables.find_runs([tmp_path / "a" / "nothing"])
