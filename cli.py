@@ -22,6 +22,7 @@ import inspect
 import io
 import json
 import os
+import tempfile
 import textwrap
 import tokenize
 import types
@@ -50,7 +51,7 @@ def _field_help(cls: type) -> dict[str, str]:
 
 
 def _own_field_help(cls: type) -> dict[str, str]:
-    names = set(vars(cls)["__annotations__"])
+    names = set(vars(cls).get("__annotations__", {}))
     tokens = list(tokenize.generate_tokens(io.StringIO(textwrap.dedent(inspect.getsource(cls))).readline))
     comments: dict[str, list[str]] = {}
     depth, field, field_col = 0, None, 0
@@ -167,9 +168,16 @@ def save_config(cfg: Any, out_dir: str | os.PathLike) -> Path:
     """
     path = Path(out_dir) / "config.json"
     text = json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True, default=_jsonable) + "\n"
-    tmp = path.with_name(f".{path.name}.tmp")
+    fd, name = tempfile.mkstemp(prefix=".config.", suffix=".json.tmp", dir=path.parent)  # one per writer
+    tmp = Path(name)
     try:
-        tmp.write_text(text)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

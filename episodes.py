@@ -680,6 +680,13 @@ VIDEO_CODECS = {"h264": ("libx264", {"crf": "18", "g": "2", "preset": "fast"}),
                 "av1": ("libsvtav1", {"crf": "30", "g": "2", "preset": "8"})}
 
 
+def make_readable(path: Path) -> None:
+    """Give a file or folder made by mkstemp or mkdtemp (owner-only) the mode a plain open or mkdir gives."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~mask)
+
+
 class VideoWriter:
     """RGB frames into an MP4 (H.264 or AV1, yuv420p) through PyAV: what browsers and dataset viewers play.
 
@@ -696,9 +703,12 @@ class VideoWriter:
         self.out, self.fps, self.codec, self.frames = Path(out), fps, codec, 0
         fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=f".{self.out.stem}.", dir=self.out.parent)
         os.close(fd)
-        self._tmp = Path(tmp)
-        self._container = av.open(str(self._tmp), "w", format="mp4")
-        self._stream = None
+        self._tmp, self._stream = Path(tmp), None
+        try:
+            self._container = av.open(str(self._tmp), "w", format="mp4")
+        except BaseException:
+            self._tmp.unlink(missing_ok=True)
+            raise
 
     def write(self, rgb: np.ndarray) -> None:
         import av
@@ -733,6 +743,7 @@ class VideoWriter:
                 raise EpisodeError(f"{self.out}: no frames to write")
             self._container.mux(self._stream.encode())
             self._container.close()
+            make_readable(self._tmp)
         except BaseException:
             self.discard()
             raise

@@ -44,6 +44,7 @@ from episodes import (
     EpisodeWriter,
     VideoWriter,
     find_episodes,
+    make_readable,
 )
 
 CODEBASE_VERSION = "v3.0"
@@ -62,7 +63,8 @@ CONVERT_V21 = "python -m lerobot.datasets.v30.convert_dataset_v21_to_v30 --repo-
 
 
 def _pa():
-    import pyarrow as pa  # here, so `import episodes` and training stay light
+    """pyarrow, imported here so that `import episodes` and training stay light."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
     return pa, pq
 
@@ -190,6 +192,9 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
         raise EpisodeError(f"{src}: every episode is partial; nothing to export")
     with Episode(paths[0]) as ep:
         cameras, shape, sim = ep.camera_names, ep.image_shape, ep.sim
+    if shape[0] % 2 or shape[1] % 2:
+        raise EpisodeError(f"{paths[0]}: images are {shape[0]}x{shape[1]}; LeRobot's videos (yuv420p) hold even "
+                           "sizes only")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     writers: dict[str, VideoWriter] = {}
@@ -297,6 +302,7 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
         (tmp / "meta/stats.json").write_text(json.dumps(stats, indent=4) + "\n")
         _write_parquet(tmp / "meta/tasks.parquet", _tasks_table(pa, tasks))
         _write_parquet(tmp / EPISODES_PATH, pa.Table.from_pylist(episodes))
+        make_readable(tmp)
         os.rename(tmp, out)
     except BaseException:
         for writer in writers.values():
@@ -358,44 +364,55 @@ def _cameras(info_path: Path, features: dict) -> dict[str, dict]:
 
 
 class _VideoReader:
-    """Frames of one camera's video files, read forwards: episodes of a file are stored in order."""
+    """One camera's frames, file by file. Decoding goes forwards, as a file's episodes are stored; an episode
+    that starts at or before the last frame read seeks back (to the keyframe before it) instead."""
 
     def __init__(self, root: Path, template: str, key: str):
         self.root, self.template, self.key = root, template, key
-        self.path, self.container, self.frames = None, None, None
+        self.path = self.container = self.frames = self.last = None
+
+    def _open(self, path: Path, start: float) -> None:
+        import av
+
+        self.close()
+        try:
+            self.container = av.open(str(path))
+            stream = self.container.streams.video[0]
+            if start > 0:
+                self.container.seek(int(start / stream.time_base), stream=stream, backward=True)
+            self.frames = self.container.decode(stream)
+        except (av.error.FFmpegError, OSError) as e:
+            raise EpisodeError(f"{path}: cannot decode this video: {e}") from None
+        self.path = path
 
     def read(self, chunk: int, file: int, times: np.ndarray) -> Iterator[np.ndarray]:
+        """The frames stamped at `times` (s, increasing), each within TOLERANCE_S of its time."""
         import av
 
         path = self.root / self.template.format(video_key=self.key, chunk_index=chunk, file_index=file)
         if not path.is_file():
             raise EpisodeError(f"{path}: missing (the video of {self.key}, chunk {chunk}, file {file})")
-        if path != self.path or self._last is None or times[0] < self._last - TOLERANCE_S:
-            self.close()
+        if path != self.path or self.last is None or times[0] <= self.last + TOLERANCE_S:
+            self._open(path, float(times[0]))
+        for i, t in enumerate(times):
+            if i and t <= times[i - 1]:
+                raise EpisodeError(f"{path}: frame times must increase within an episode ({t} after {times[i - 1]})")
             try:
-                self.container = av.open(str(path))
-                self.frames = self.container.decode(video=0)
-            except (av.error.FFmpegError, OSError) as e:
-                raise EpisodeError(f"{path}: cannot decode this video: {e}") from None
-            self.path, self._last = path, None
-        for t in times:
-            for frame in self.frames:
-                if frame.time is not None and frame.time >= t - TOLERANCE_S:
-                    break
-            else:
+                frame = next((f for f in self.frames if f.time is not None and f.time >= t - TOLERANCE_S), None)
+            except av.error.FFmpegError as e:
+                raise EpisodeError(f"{path}: cannot decode this video near {t:.4f} s: {e}") from None
+            if frame is None:
                 raise EpisodeError(f"{path}: no frame at {t:.4f} s (the video ends before the episode does)")
             if abs(frame.time - t) > TOLERANCE_S:
                 raise EpisodeError(f"{path}: the frame for {t:.4f} s is stamped {frame.time:.4f} s "
                                    f"(tolerance {TOLERANCE_S} s)")
-            self._last = frame.time
+            self.last = frame.time
             yield frame.to_ndarray(format="rgb24")
-
-    _last = None
 
     def close(self) -> None:
         if self.container is not None:
             self.container.close()
-        self.container = self.frames = self.path = None
+        self.path = self.container = self.frames = self.last = None
 
 
 def _decode_image(value, where: str) -> np.ndarray:
@@ -413,6 +430,7 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
     at the end: out is the whole import or absent. Returns a summary.
     """
     pa, pq = _pa()
+    import pyarrow.compute as pc
     root, out = Path(root), Path(out)
     if out.exists():
         raise EpisodeError(f"{out}: already exists; import writes a new folder of episodes")
@@ -435,7 +453,14 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
         raise EpisodeError(f"{root / 'meta/episodes'}: no episode metadata (chunk-XXX/file-XXX.parquet)")
     if not data_files:
         raise EpisodeError(f"{root / 'data'}: no data files (chunk-XXX/file-XXX.parquet)")
-    episodes = pa.concat_tables([pq.read_table(f) for f in episode_files]).to_pylist()
+    tables = []
+    for f in episode_files:
+        t = pq.read_table(f)
+        for column in ("episode_index", "dataset_from_index", "dataset_to_index"):
+            if column not in t.column_names:
+                raise EpisodeError(f"{f}: no column {column!r}")
+        tables.append(t.drop_columns([c for c in t.column_names if c.startswith("stats/")]))
+    episodes = pa.concat_tables(tables, promote_options="default").to_pylist()
     episodes.sort(key=lambda r: int(r["episode_index"]))
     data = {}
     for f in data_files:
@@ -445,16 +470,20 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
                     *(image_key(c) for c, ft in cameras.items() if ft["dtype"] == "image")):
             if key not in table.column_names:
                 raise EpisodeError(f"{f}: no column {key!r}, which meta/info.json declares")
-        width = {k: table.schema.field(k).type.list_size for k in VECTORS if k in table.column_names}
-        for key, n in width.items():
-            if key in features and n != features[key]["shape"][0]:
-                raise EpisodeError(f"{f}: column {key!r} holds {n} values a row; meta/info.json says "
-                                   f"{features[key]['shape'][0]}")
+        for key in (k for k in VECTORS if k in table.column_names and k in features):
+            typ, n = table.schema.field(key).type, features[key]["shape"][0]
+            if not (pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ) or pa.types.is_large_list(typ)):
+                raise EpisodeError(f"{f}: column {key!r} is {typ}; expected a list of {n} floats a row")
+            widths = set(pc.list_value_length(table.column(key)).to_pylist())
+            if widths - {n}:
+                raise EpisodeError(f"{f}: column {key!r} holds {sorted(widths)} values a row; meta/info.json "
+                                   f"says {n}")
         data[f] = table
     table = pa.concat_tables(list(data.values()), promote_options="default")
     index = np.asarray(table.column("index"))
     order = np.argsort(index, kind="stable")
     position = {int(i): p for p, i in enumerate(index[order])}
+    index_sorted, episode_sorted = index[order], np.asarray(table.column("episode_index"))[order]
     vec = {key: np.asarray(table.column(key).combine_chunks().flatten()).reshape(len(table), -1)[order]
            for key in VECTORS if key in table.column_names}
     timestamps = np.asarray(table.column("timestamp"))[order]
@@ -471,8 +500,9 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
                 raise EpisodeError(f"{episode_files[0].parent.parent}: episode {e}'s rows {lo}..{hi - 1} are not "
                                    f"all in {root / 'data'}")
             rows = np.arange(position[lo], position[hi - 1] + 1)
-            if len(rows) != hi - lo:
-                raise EpisodeError(f"{root / 'data'}: episode {e} has {len(rows)} rows, expected {hi - lo}")
+            if not np.array_equal(index_sorted[rows], np.arange(lo, hi)) or np.any(episode_sorted[rows] != e):
+                raise EpisodeError(f"{root / 'data'}: the rows with index {lo}..{hi - 1} are not exactly "
+                                   f"episode {e}'s frames (missing, repeated or another episode's)")
             T = len(rows)
             qpos = vec["observation.state"][rows]
             zeros = np.zeros((T, STATE_DIM), np.float32)
@@ -505,9 +535,13 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
                                                     f"{root / 'data'}: {image_key(cam)} of row {lo + t}")
                     for cam, img in images.items():
                         h, w = cameras[cam]["shape"][:2]
+                        if img.shape[0] < h or img.shape[1] < w:
+                            raise EpisodeError(f"{info_path}: {image_key(cam)} is declared {h}x{w}, its frames "
+                                               f"are {img.shape[0]}x{img.shape[1]}")
                         images[cam] = img[:h, :w]  # an encoder pads odd sizes to even ones
                     writer.add({"qpos": qpos[t], "qvel": qvel[t], "effort": effort[t], "images": images}, action[t])
             frames += T
+        make_readable(tmp)
         os.rename(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

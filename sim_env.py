@@ -453,6 +453,7 @@ class SimEnv:
         self._cmd_queue = deque([np.zeros(2)] * m.delay_steps, maxlen=m.delay_steps + 1)
         self._base_vel = np.zeros(2)  # the velocity the base actually has (lagged, noisy)
         self._push, self._push_steps = np.zeros(3), 0
+        self.push_record: list[float] | None = None  # this episode's push: [step, along, left, yaw, steps]
 
     def close(self) -> None:
         if self.client is not None:
@@ -493,7 +494,10 @@ class SimEnv:
         a policy's base, still aim square."""
         if self.layout != "mobile":
             raise ValueError(f"{self.task.name} has no mobile base to push")
+        if steps < 1:
+            raise ValueError(f"a push takes at least 1 step, got {steps}")
         along, left, turn = (float(v) for v in offset)
+        self.push_record = [self.t, along, left, turn, int(steps)]  # recorded with the episode, for replays
         yaw = self.base_pose()[2]
         T = steps * DT
         self._push = np.array([(along * math.cos(yaw) - left * math.sin(yaw)) / T,

@@ -245,6 +245,8 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
                 session.attempts.append(stats)
                 writer.attrs.update({k: v for k, v in (("success", stats.success), ("stage", stats.stage))
                                      if v is not None})
+                if getattr(robot, "push_record", None) is not None:  # sim: the push, so a replay repeats it
+                    writer.attrs["push"] = list(robot.push_record)
                 if realtime:  # an operator is watching: how steady was this one
                     tqdm.write(timing_line(stats, robot.dt), file=sys.stderr)
                 if realtime and stats.hz < cfg.min_hz and rerecord(stats, cfg.min_hz):
@@ -304,7 +306,7 @@ def record_sim(cfg: Config) -> int:
         if not prepare_out(cfg):
             return 1
         attrs = {"task": cfg.task, "layout": env.layout, "base_label": cfg.base_label}
-        if env.layout == "mobile":  # the yardstick for a policy's stops (evaluate.py's parking record)
+        if env.layout == "mobile" and not cfg.leaders:  # the yardstick for a policy's stops (evaluate.py)
             attrs["park_error"] = list(env.park_bound)
             attrs["park_push"] = list(env.push_bound)
         label = measured_base if cfg.base_label == "measured" else None
@@ -509,8 +511,9 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
         p.error("--replay and --sleep act on the robot; for open-loop replay in sim use evaluate.py --replay")
     if args.park_error is not None and (not args.sim or min(args.park_error) < 0):
         p.error(f"--park-error is 3 values >= 0 for the sim's expert, got {args.park_error}")
-    if any(args.park_push) and (not args.sim or min(args.park_push) < 0):
-        p.error(f"--park-push is 3 values >= 0 for the sim's expert, got {args.park_push}")
+    if any(args.park_push) and (not args.sim or args.leaders or min(args.park_push) < 0):
+        p.error(f"--park-push is 3 values >= 0 for the sim's scripted expert, got {args.park_push}"
+                + (" with --leaders" if args.leaders else ""))
     if tuple(args.cameras) != d.cameras and not args.sim:
         p.error("--cameras picks the sim's cameras; the robot records the cameras its configuration names")
     return Config(**vars(args))

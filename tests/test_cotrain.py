@@ -257,14 +257,14 @@ def test_the_stops_arms_reached_from_are_the_parking_error_widened_by_the_push(t
     """evaluate.py's parking yardstick comes from this: a push left out would call stops inside the arms'
     demonstrated range outside it."""
     folder = write_episodes(tmp_path / "mobile", 3, 12, base=True, offset=0.0)
-    for i, attrs in enumerate(({"park_error": [0.0, 0.0, 0.0], "park_push": [0.02, 0.08, 0.1]},
+    for i, attrs in enumerate(({"park_error": [0.01, 0.02, 0.03], "park_push": [0.02, 0.08, 0.1]},
                                {"park_error": [0.0, 0.0, 0.0], "park_push": [0.02, 0.08, 0.1]},
                                {"park_error": [0.02, 0.04, 0.06]})):  # recorded before pushes existed
         with h5py.File(folder / f"episode_{i}.hdf5", "a") as f:
             f.attrs.update(attrs)
     ds = EpisodeSet([str(folder)])
-    assert ds.park_errors[:2] == [pytest.approx((0.02, 0.08, 0.1))] * 2
-    assert ds.park_errors[2] == pytest.approx((0.02, 0.04, 0.06))
+    assert ds.park_errors == [pytest.approx((0.03, 0.10, 0.13)), pytest.approx((0.02, 0.08, 0.1)),
+                              pytest.approx((0.02, 0.04, 0.06))]
 
 
 def test_partial_episodes_are_skipped(tmp_path, capsys):

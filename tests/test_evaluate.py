@@ -527,6 +527,28 @@ def test_replay_with_the_recorded_noise_reproduces_the_recording(recording, tmp_
     assert (tmp_path / trial["video"]).stat().st_size > 0
 
 
+def test_a_pushed_recording_replays_with_its_push(tmp_path):
+    """The push is not in the actions, so a replay must repeat it at its step: without it the arms reach from
+    a stop 7.6 cm off the recorded one and the grasp misses."""
+    out = tmp_path / "data"
+    assert teleop.main(["--sim", "--task", "open_drawer", "--episodes", "1", "--seed", "1", "--out", str(out),
+                        "--image-size", str(H), str(W), "--cameras", "cam_high", "--base-label", "command",
+                        "--park-error", "0", "0", "0", "--park-push", "0.02", "0.08", "0.10"]) == 0
+    actions, attrs, cameras, size = evaluate.load_replay(out / "episode_0.hdf5", "open_drawer")
+    assert attrs["success"] and list(attrs["park_push"]) == [0.02, 0.08, 0.1]
+    step, along, left, yaw, steps = attrs["push"]
+    assert step > 100 and abs(left) > 0.05 and steps == sim_env.PUSH_STEPS
+    env = SimEnv("open_drawer", image_size=size, cameras=())
+    try:
+        outcomes = []
+        for push in (attrs["push"], None):
+            trial = list(evaluate.replay_trial(env, actions, 1, None, evaluate.Timing(), push))
+            outcomes.append(bool(trial[-1]["success"]))
+    finally:
+        env.close()
+    assert outcomes == [True, False]
+
+
 def test_replay_noise_seeds():
     assert replay_noise_seeds(Config(trials=3, replay_noise_seed="recorded")) == [None, None, None]
     assert replay_noise_seeds(Config(trials=3, replay_noise_seed=5)) == [5, 6, 7]

@@ -337,3 +337,41 @@ def test_files_roll_over_between_episodes_and_read_back(source, tmp_path, monkey
             np.testing.assert_array_equal(a.qpos, b.qpos)
             last = len(a) - 1
             assert abs(b.image("cam_high", last)[..., 2].mean() - a.image("cam_high", last)[..., 2].mean()) < 3
+
+
+def test_variable_length_list_columns_read_and_broken_metadata_is_named(dataset, tmp_path):
+    """Other writers store vectors as plain lists; a wrong width, a missing episodes column or rows that are
+    not an episode's own get an error naming the file."""
+    plain = tmp_path / "plain"
+    shutil.copytree(dataset, plain)
+    path = next((plain / "data").glob("*/*.parquet"))
+    table = pq.read_table(path)
+    i = table.schema.get_field_index("observation.state")
+    state = table.column(i).cast(pa.list_(pa.float32()))
+    pq.write_table(table.set_column(i, "observation.state", state), path)
+    import_lerobot(plain, tmp_path / "back")
+    with Episode(tmp_path / "back/episode_0.hdf5") as ep:
+        np.testing.assert_array_equal(ep.qpos, np.stack(state.to_numpy(zero_copy_only=False)[:LENGTHS[0]]))
+
+    short = state.to_pylist()
+    short[5] = short[5][:13]
+    pq.write_table(table.set_column(i, "observation.state", pa.array(short, pa.list_(pa.float32()))), path)
+    with pytest.raises(EpisodeError, match=r"file-000.parquet: column 'observation.state' holds \[13, 14\] values"):
+        import_lerobot(plain, tmp_path / "out")
+
+    for broken, fix, match in (("episodes", "dataset_to_index", "no column 'dataset_to_index'"),
+                               ("data", "index", "not exactly episode 1's frames")):
+        ds = tmp_path / f"broken_{broken}"
+        shutil.copytree(dataset, ds)
+        f = next((ds / ("meta/episodes" if broken == "episodes" else "data")).glob("*/*.parquet"))
+        t = pq.read_table(f)
+        if broken == "episodes":
+            t = t.drop_columns([fix])
+        else:  # one frame of episode 1 repeated in place of the next: the count still matches
+            index = t.column("index").to_numpy().copy()
+            index[LENGTHS[0] + 3] = index[LENGTHS[0] + 2]
+            t = t.set_column(t.schema.get_field_index("index"), "index", pa.array(index))
+        pq.write_table(t, f)
+        with pytest.raises(EpisodeError, match=match):
+            import_lerobot(ds, tmp_path / "out")
+        assert_nothing_written(tmp_path, "out")

@@ -135,22 +135,30 @@ def test_a_push_slides_the_base_by_its_offset_and_stays_out_of_the_measured_velo
         env.reset(seed=0)
         hold = env.hold_action()
         x0, y0, yaw0 = env.base_pose()
-        env.push((0.02, -0.06, 0.1), steps=20)
+        env.push((0.05, -0.10, 0.2), steps=20)
         speeds = []
-        for _ in range(20):
+        for i in range(20):
+            assert env._push_steps == 20 - i  # exactly 20 steps: one more or less moves the base 5% more or less
             obs = env.step(hold)
             speeds.append(np.abs(obs["base_vel"]).max())
             joint_speed = np.abs([s[1] for s in pb.getJointStates(env.robot, env.base_joints,
                                                                    physicsClientId=env.client)]).max()
         assert joint_speed > 0.1, "the base did not move during the push"
+        assert env._push_steps == 0 and not np.any(env._push)  # over: the base is its drive's again
         for _ in range(5):
             speeds.append(np.abs(env.step(hold)["base_vel"]).max())
         assert max(speeds) < 0.01, speeds
         x, y, yaw = env.base_pose()
         c, s = np.cos(yaw0), np.sin(yaw0)
         moved = (c * (x - x0) + s * (y - y0), -s * (x - x0) + c * (y - y0), yaw - yaw0)
-        np.testing.assert_allclose(moved, (0.02, -0.06, 0.1), atol=0.005)
-        assert env._push_steps == 0 and not np.any(env._push)  # over: the base is its drive's again
+        np.testing.assert_allclose(moved, (0.05, -0.10, 0.2), atol=0.004)
+        assert env.push_record == [0, 0.05, -0.10, 0.2, 20]
+        env.push((0.0, 0.05, 0.0), steps=20)
+        env.step(hold)
+        env.reset(seed=0)  # a push in progress ends with its episode
+        assert env._push_steps == 0 and not np.any(env._push) and env.push_record is None
+        with pytest.raises(ValueError, match="at least 1 step"):
+            env.push((0.0, 0.05, 0.0), steps=0)
         with pytest.raises(ValueError, match="park_push must be 3 values >= 0"):
             SimEnv("open_drawer", cameras=(), park_push=(0.0, -0.1, 0.0))
     finally:
@@ -168,8 +176,12 @@ def test_a_pushed_expert_goes_on_from_where_it_was_pushed_and_its_scene_is_uncha
     square, pushed = SimEnv("open_drawer", cameras=(), park_error=(0, 0, 0)), \
         SimEnv("open_drawer", cameras=(), park_error=(0, 0, 0), park_push=(0.02, 0.08, 0.1))
     try:
-        a, b = square.reset(seed=1), pushed.reset(seed=1)
-        np.testing.assert_array_equal(a["qpos"], b["qpos"])
+        square.reset(seed=1), pushed.reset(seed=1)
+        # the push is drawn last: the scene, its goal and the parking error are those of the unpushed scene
+        assert square.task.park_goal(square) == pytest.approx(pushed.task.park_goal(pushed), abs=1e-12)
+        np.testing.assert_array_equal(square.task.park_error, pushed.task.park_error)
+        square.rng.uniform(-1.0, 1.0, 3)  # one draw of three: all that a push adds
+        assert square.rng.bit_generator.state == pushed.rng.bit_generator.state
         assert square.task.park_push is None  # no bound, no draw: earlier recordings' scenes are drawn as before
         push = pushed.task.park_push
         assert np.all(np.abs(push) <= (0.02, 0.08, 0.1)) and abs(push[1]) > 0.04, push
