@@ -780,23 +780,6 @@ def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | P
     return writer.close()
 
 
-def read_video(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """All frames of a video as (T, H, W, 3) uint8 RGB, and each frame's time in seconds."""
-    import av
-
-    try:
-        with av.open(str(path)) as container:
-            frames, times = [], []
-            for frame in container.decode(video=0):
-                frames.append(frame.to_ndarray(format="rgb24"))
-                times.append(float(frame.time))
-    except (av.error.FFmpegError, OSError) as e:
-        raise EpisodeError(f"{path}: cannot decode this video: {e}") from None
-    if not frames:
-        raise EpisodeError(f"{path}: the video has no frames")
-    return np.stack(frames), np.array(times)
-
-
 def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 / DT,
                 codec: str = "h264") -> tuple[Path, Path]:
     """An mp4 of the episode's cameras side by side and a png of its actions; returns both paths."""

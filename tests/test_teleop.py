@@ -277,3 +277,17 @@ def test_cli_records_only_the_cameras_asked_for_and_the_same_episode(recorded, t
     with pytest.raises(SystemExit):
         teleop.parse_args(["--cameras", "cam_high"])  # the robot records the cameras its configuration names
     assert "--cameras picks the sim's cameras" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--park-push", "0", "0.05", "0"], "--park-push is 3 values >= 0 for the sim's scripted expert"),  # robot
+    (["--sim", "--leaders", "--park-push", "0", "0.05", "0"], "with --leaders"),  # no expert to push
+    (["--sim", "--park-push", "0", "-0.05", "0"], "--park-push is 3 values >= 0"),
+    (["--sim", "--park-error", "0", "-0.05", "0"], "--park-error is 3 values >= 0"),
+])
+def test_parking_settings_are_for_the_sims_expert_only(args, message, capsys):
+    with pytest.raises(SystemExit):
+        teleop.parse_args(args)
+    assert message in capsys.readouterr().err
+    cfg = teleop.parse_args(["--sim", "--park-push", "0.02", "0.08", "0.1"])
+    assert cfg.park_push == (0.02, 0.08, 0.1) and cfg.park_error is None
