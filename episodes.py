@@ -700,7 +700,7 @@ class VideoWriter:
         if codec not in VIDEO_CODECS:
             raise EpisodeError(f"{out}: unknown video codec {codec!r}: expected one of {', '.join(VIDEO_CODECS)}")
         os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration at level 3
-        self.out, self.fps, self.codec, self.frames = Path(out), fps, codec, 0
+        self.out, self.fps, self.codec, self.frames, self._av = Path(out), fps, codec, 0, av
         fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=f".{self.out.stem}.", dir=self.out.parent)
         os.close(fd)
         self._tmp, self._stream = Path(tmp), None
@@ -711,8 +711,7 @@ class VideoWriter:
             raise
 
     def write(self, rgb: np.ndarray) -> None:
-        import av
-
+        av = self._av
         rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
         if self._stream is None:
             h, w = rgb.shape[:2]

@@ -133,17 +133,6 @@ def _json_attrs(attrs: dict) -> str:
     return json.dumps({k: plain(v) for k, v in attrs.items()}, sort_keys=True)
 
 
-class _Files:
-    """Chunk and file indices of a sequence of files that roll over past a size."""
-
-    def __init__(self):
-        self.n = 0
-
-    @property
-    def chunk_file(self) -> tuple[int, int]:
-        return divmod(self.n, CHUNKS_SIZE)
-
-
 def _fixed_list(pa, values: np.ndarray):
     values = np.ascontiguousarray(values, dtype=np.float32)
     return pa.FixedSizeListArray.from_arrays(pa.array(values.ravel()), values.shape[1])
@@ -203,17 +192,18 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
         episodes, frames_all = [], {key: [] for key in VECTORS}
         scalars_all = {key: [] for key in ("timestamp", *INDICES)}
         image_totals = {cam: ImageStats() for cam in cameras}
-        data_rows, data_files, video_files = [], _Files(), {cam: _Files() for cam in cameras}
+        data_rows = []
+        files = {"data": 0, **dict.fromkeys(cameras, 0)}  # how many files each stream has finished
         video_start = dict.fromkeys(cameras, 0)  # frames already in each camera's current file
         index = 0
 
         def flush_data() -> None:
             if data_rows:
                 table = pa.concat_tables(data_rows)
-                c, f = data_files.chunk_file
+                c, f = divmod(files["data"], CHUNKS_SIZE)
                 _write_parquet(tmp / DATA_PATH.format(chunk_index=c, file_index=f), table)
                 data_rows.clear()
-                data_files.n += 1
+                files["data"] += 1
 
         for e, path in enumerate(paths):
             with Episode(path, cameras) as ep:
@@ -224,12 +214,11 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
                 text = _task_text(attrs, task)
                 if text not in tasks:
                     tasks.append(text)
-                arrays = {"observation.state": ep.qpos, "observation.velocity": ep.qvel,
-                          "observation.effort": ep.effort, "action": ep.action}
+                arrays = {key: getattr(ep, attr) for key, (attr, _) in VECTORS.items()}
                 row = {"episode_index": e, "tasks": [text], "length": T}
                 if data_rows and sum(t.nbytes for t in data_rows) > DATA_FILE_MB * 2 ** 20:
                     flush_data()
-                row["data/chunk_index"], row["data/file_index"] = data_files.chunk_file
+                row["data/chunk_index"], row["data/file_index"] = divmod(files["data"], CHUNKS_SIZE)
                 row["dataset_from_index"], row["dataset_to_index"] = index, index + T
                 frame = np.arange(T)
                 columns = {key: _fixed_list(pa, arrays[key]) for key in VECTORS}
@@ -249,9 +238,9 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
                     key = image_key(cam)
                     if cam in writers and writers[cam].bytes > VIDEO_FILE_MB * 2 ** 20:
                         writers.pop(cam).close()
-                        video_files[cam].n += 1
+                        files[cam] += 1
                         video_start[cam] = 0
-                    c, f = video_files[cam].chunk_file
+                    c, f = divmod(files[cam], CHUNKS_SIZE)
                     if cam not in writers:
                         target = tmp / VIDEO_PATH.format(video_key=key, chunk_index=c, file_index=f)
                         target.parent.mkdir(parents=True, exist_ok=True)
@@ -462,7 +451,7 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
         tables.append(t.drop_columns([c for c in t.column_names if c.startswith("stats/")]))
     episodes = pa.concat_tables(tables, promote_options="default").to_pylist()
     episodes.sort(key=lambda r: int(r["episode_index"]))
-    data = {}
+    data = []
     for f in data_files:
         table = pq.read_table(f)
         for key in ("observation.state", "action", "index", "timestamp",
@@ -478,8 +467,8 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
             if widths - {n}:
                 raise EpisodeError(f"{f}: column {key!r} holds {sorted(widths)} values a row; meta/info.json "
                                    f"says {n}")
-        data[f] = table
-    table = pa.concat_tables(list(data.values()), promote_options="default")
+        data.append(table)
+    table = pa.concat_tables(data, promote_options="default")
     index = np.asarray(table.column("index"))
     order = np.argsort(index, kind="stable")
     position = {int(i): p for p, i in enumerate(index[order])}

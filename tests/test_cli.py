@@ -110,3 +110,20 @@ def test_save_config_writes_the_whole_config_as_json_atomically(tmp_path):
     cli.save_config(dataclasses.replace(cfg, episodes=3), tmp_path)  # a second run's replaces the first one's
     assert json.loads(path.read_text())["episodes"] == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]  # no temporary file left
+
+
+def test_a_config_json_that_fails_to_land_leaves_the_old_one_whole(tmp_path, monkeypatch):
+    """Written in place (open, write) a crash would leave a truncated config.json; written aside and renamed,
+    the old file stays until the new one is complete."""
+    cfg = teleop.Config()
+    cli.save_config(cfg, tmp_path)
+    before = (tmp_path / "config.json").read_text()
+
+    def crash(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(cli.os, "replace", crash)
+    with pytest.raises(OSError, match="disk full"):
+        cli.save_config(dataclasses.replace(cfg, episodes=7), tmp_path)
+    assert (tmp_path / "config.json").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
