@@ -539,17 +539,18 @@ def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_read
 
 
 def replay_trial(env: SimEnv, actions: np.ndarray, seed: int, noise_seed: int | None,
-                 timing: Timing, push: Sequence[float] | None = None) -> Iterator[dict]:
+                 timing: Timing, pushes: Sequence[Sequence[float]] = ()) -> Iterator[dict]:
     """Recorded actions open loop in the recorded scene; the base errs as noise_seed says (None: as recorded).
-    push: the recording's push off its stop ([step, along, left, yaw, steps], its attr), repeated."""
+    pushes: the recording's pushes (its attr, each [step, along, left, yaw, steps]), repeated at their steps."""
+    at = {int(p[0]): p for p in pushes}
     obs = env.reset(seed=seed, noise_seed=noise_seed)
     yield obs
     for action in actions:
         if obs["success"]:
             return
         start = time.perf_counter()
-        if push is not None and env.t == int(push[0]):
-            env.push(push[1:4], int(push[4]))
+        if env.t in at:
+            env.push(at[env.t][1:4], int(at[env.t][4]))
         obs = env.step(action)
         timing.steps.append(time.perf_counter() - start)
         yield obs
@@ -782,7 +783,7 @@ def replay_episode(cfg: Config) -> dict:
     try:
         timing = Timing()
         trials = [({"seed": seed, "noise_seed": "recorded" if n is None else n},
-                   replay_trial(env, actions, seed, n, timing, attrs.get("push"))) for n in noise_seeds]
+                   replay_trial(env, actions, seed, n, timing, attrs.get("pushes", ()))) for n in noise_seeds]
         records = _run_trials(cfg, trials)
         stage_names = env.task.stages
     finally:

@@ -335,13 +335,15 @@ class SimEnv:
     def __init__(self, task: str, image_size: tuple[int, int] = (120, 160),
                  cameras: tuple[str, ...] | None = CAMERA_NAMES, base: BaseModel | None = None,
                  gui: bool = False, lazy_images: bool = False, park_error: Sequence[float] | None = None,
-                 park_push: Sequence[float] = (0.0, 0.0, 0.0)):
+                 park_push: Sequence[float] = (0.0, 0.0, 0.0), drive_push: Sequence[float] = (0.0, 0.0, 0.0)):
         """lazy_images: render each camera only when an observation's image is read (a rollout of a chunked
         policy reads them once a chunk), which must then be before the next step or reset.
         park_error: how far off its goal a mobile task's expert parks, at most (m along, m across, rad);
         None: PARK_ERROR.
         park_push: how far a push moves the base once the expert has parked, at most (m along, m across, rad);
-        zeros: no push (see push)."""
+        zeros: no push (see push).
+        drive_push: how far each of the pushes on the expert's way to its goal moves the base, at most (m along,
+        m across, rad); zeros: none (see drive_to)."""
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}: expected one of {', '.join(TASKS)}")
         self.task = TASKS[task]()
@@ -358,6 +360,9 @@ class SimEnv:
         self.push_bound = tuple(float(v) for v in park_push)
         if len(self.push_bound) != 3 or min(self.push_bound) < 0:
             raise ValueError(f"park_push must be 3 values >= 0 (m along, m across, rad), got {park_push}")
+        self.drive_push_bound = tuple(float(v) for v in drive_push)
+        if len(self.drive_push_bound) != 3 or min(self.drive_push_bound) < 0:
+            raise ValueError(f"drive_push must be 3 values >= 0 (m along, m across, rad), got {drive_push}")
         self._push, self._push_steps = np.zeros(3), 0
         self.base_model = base or BaseModel()
         self.dt = DT
@@ -453,7 +458,7 @@ class SimEnv:
         self._cmd_queue = deque([np.zeros(2)] * m.delay_steps, maxlen=m.delay_steps + 1)
         self._base_vel = np.zeros(2)  # the velocity the base actually has (lagged, noisy)
         self._push, self._push_steps = np.zeros(3), 0
-        self.push_record: list[float] | None = None  # this episode's push: [step, along, left, yaw, steps]
+        self.pushes: list[list[float]] = []  # this episode's pushes, each [step, along, left, yaw, steps]
 
     def close(self) -> None:
         if self.client is not None:
@@ -486,6 +491,10 @@ class SimEnv:
             self._push = np.zeros(3)
         return obs
 
+    @property
+    def pushing(self) -> bool:
+        return self._push_steps > 0
+
     def push(self, offset: Sequence[float], steps: int = 20) -> None:
         """Slide the base by offset (m along its heading, m to its left, rad) over the next steps, not by its
         drive: the base's measured velocity (the observation's base_vel, a label's source) leaves the push out.
@@ -497,7 +506,7 @@ class SimEnv:
         if steps < 1:
             raise ValueError(f"a push takes at least 1 step, got {steps}")
         along, left, turn = (float(v) for v in offset)
-        self.push_record = [self.t, along, left, turn, int(steps)]  # recorded with the episode, for replays
+        self.pushes.append([self.t, along, left, turn, int(steps)])  # recorded with the episode, for replays
         yaw = self.base_pose()[2]
         T = steps * DT
         self._push = np.array([(along * math.cos(yaw) - left * math.sin(yaw)) / T,
@@ -820,22 +829,31 @@ def rot_unit(v: np.ndarray) -> np.ndarray:
 
 
 def drive_to(env: SimEnv, hands: Hands, goal: tuple[float, float, float], v_max: float = 0.5,
-             w_max: float = 0.8, approach: float = 0.2, push: Sequence[float] | None = None):
+             w_max: float = 0.8, approach: float = 0.2, push: Sequence[float] | None = None,
+             disturb: np.random.Generator | None = None):
     """Drive the base to a planar pose (x, y, yaw) on privileged odometry; the arms hold their joints.
 
     A differential drive cannot slide sideways, so: head for a point `approach` m short of the goal on its
     heading line, turn onto the line, roll in along it correcting the cross-track error, and square up.
     With push (m along, m across, rad), the base is pushed that far off as it squares up (SimEnv.push) and
     the expert stays where it was pushed to: no still frames of the square stop come before the push.
+    With disturb (drive_pushes), the base is pushed off its way to the approach point now and then, by up to
+    env.drive_push_bound, and the expert steers back: DART's noise injection, whose labels are the expert's
+    corrections, so a policy learns to recover from where its own errors take it. They end before the
+    expert turns onto its line, so where it stops is unchanged.
     """
     gx, gy, gyaw = goal
     hx, hy = math.cos(gyaw), math.sin(gyaw)
     px, py = gx - approach * hx, gy - approach * hy
-    for _ in range(400):   # to the approach point
+    next_push = int(disturb.integers(*DRIVE_PUSH_GAP)) if disturb is not None else -1
+    for i in range(400):   # to the approach point
         x, y, yaw = env.base_pose()
         rho = math.hypot(px - x, py - y)
-        if rho < 0.04:
+        if rho < 0.04 and not env.pushing:
             break
+        if i == next_push and rho > DRIVE_PUSH_UNTIL:
+            env.push(disturb.uniform(-1.0, 1.0, 3) * np.asarray(env.drive_push_bound), PUSH_STEPS)
+            next_push = i + PUSH_STEPS + int(disturb.integers(*DRIVE_PUSH_GAP))
         err = _wrap(math.atan2(py - y, px - x) - yaw)
         v = min(v_max, 1.5 * rho + 0.05) * max(0.0, math.cos(err)) ** 2
         yield hands.hold(base=(v, float(np.clip(2.5 * err, -w_max, w_max))))
@@ -883,12 +901,23 @@ def park_error(rng: np.random.Generator, bound: Sequence[float] = PARK_ERROR) ->
 # A push off the stop (SimEnv's park_push) takes this many control steps: 0.4 s, while the drive's own last
 # motion dies out.
 PUSH_STEPS = 20
+# Pushes on the way (SimEnv's drive_push) come this many control steps after the one before ends (low, high),
+# and only while the approach point is more than DRIVE_PUSH_UNTIL m off: the last stretch is the expert's own,
+# so it arrives there, and stops, as precisely as unpushed (pushed nearer, it circled the point for seconds).
+DRIVE_PUSH_GAP = (3, 20)
+DRIVE_PUSH_UNTIL = 0.4
 
 
 def park_push(rng: np.random.Generator, bound: Sequence[float]) -> np.ndarray | None:
     """This scene's push off the expert's stop, uniform within bound, drawn after the parking error; None,
     with no draw, for a zero bound, so scenes recorded without pushes are drawn as before."""
     return rng.uniform(-1.0, 1.0, 3) * np.asarray(bound, dtype=float) if any(bound) else None
+
+
+def drive_pushes(rng: np.random.Generator, bound: Sequence[float]) -> np.random.Generator | None:
+    """The generator of this scene's pushes on the way (drive_to's disturb), seeded by one draw after the
+    scene's others; None, with no draw, for a zero bound, so scenes recorded without them are drawn as before."""
+    return np.random.default_rng(int(rng.integers(2**31))) if any(bound) else None
 
 
 def _parked(goal: tuple[float, float, float], error: np.ndarray) -> tuple[float, float, float]:
@@ -1134,6 +1163,7 @@ class MobileHandover(Task):
         pb.setCollisionFilterGroupMask(self.pad, -1, 0, 0, physicsClientId=env.client)  # a mark, not an obstacle
         self.park_error = park_error(rng, env.park_bound)
         self.park_push = park_push(rng, env.push_bound)
+        self.drive_pushes = drive_pushes(rng, env.drive_push_bound)
 
     def _cube_in(self, env: SimEnv, T: np.ndarray) -> np.ndarray:
         """The cube's position in the frame T."""
@@ -1159,7 +1189,8 @@ class MobileHandover(Task):
 
     def expert(self, env):
         hands = Hands(env)
-        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error), push=self.park_push)
+        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error), push=self.park_push,
+                            disturb=self.drive_pushes)
         pos, R = env.object_pose(self.cube)
         yaw = (_yaw_of(R) + math.pi / 4) % (math.pi / 2) - math.pi / 4
         grasp_z = 0.031 - self.half
@@ -1245,6 +1276,7 @@ class OpenDrawer(Task):
         self.T_cab = _planar(cx, cy, cyaw)
         self.park_error = park_error(rng, env.park_bound)
         self.park_push = park_push(rng, env.push_bound)
+        self.drive_pushes = drive_pushes(rng, env.drive_push_bound)
 
     def opening(self, env) -> float:
         return pb.getJointState(self.cabinet, 0, physicsClientId=env.client)[0]
@@ -1277,7 +1309,8 @@ class OpenDrawer(Task):
 
     def expert(self, env):
         hands = Hands(env)
-        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error), push=self.park_push)
+        yield from drive_to(env, hands, _parked(self.park_goal(env), self.park_error), push=self.park_push,
+                            disturb=self.drive_pushes)
         Rb = env.link_pose("base_link")[:3, :3]
         down = grasp_frame([0, 0, -1], Rb @ [1, 0, 0])  # fingers close front-to-back around the bar
         pre = {s: pose_matrix(self.handle(env, s) + [0, 0, 0.1], down) for s in ("left", "right")}

@@ -22,6 +22,9 @@ PARK_ERROR=${PARK_ERROR:-}           # a mobile TASK's expert parks off its goal
                                      # rad), e.g. "0.02 0.08 0.10"; empty: sim_env.PARK_ERROR
 PARK_PUSH=${PARK_PUSH:-}             # then a push moves the parked base by up to this, left out of the base
                                      # labels (teleop.py --park-push), e.g. "0.02 0.08 0.10"; empty: no push
+DRIVE_PUSH=${DRIVE_PUSH:-}           # on its way the base is pushed off now and then by up to this each time and
+                                     # the expert steers back, DART-style (teleop.py --drive-push), e.g.
+                                     # "0.05 0.10 0.15"; empty: no pushes
 POLICY=${POLICY:-act}                # act, diffusion or vinn (cotrain.py --policy)
 STEPS=${STEPS:-3000}                 # training steps
 LR_SCHEDULE=${LR_SCHEDULE:-cosine}   # constant or cosine (warm-up, then decay to zero by the last step)
@@ -62,7 +65,8 @@ t0=$(date +%s)
 if [ -z "$DATA" ]; then
     # shellcheck disable=SC2086
     $PY teleop.py --sim --task "$TASK" --episodes "$EPISODES" --out "$data/$TASK" --image-size $SIZE \
-        --cameras $CAMERAS ${PARK_ERROR:+--park-error $PARK_ERROR} ${PARK_PUSH:+--park-push $PARK_PUSH}
+        --cameras $CAMERAS ${PARK_ERROR:+--park-error $PARK_ERROR} ${PARK_PUSH:+--park-push $PARK_PUSH} \
+        ${DRIVE_PUSH:+--drive-push $DRIVE_PUSH}
     if [ -n "$STATIC_TASK" ]; then
         # shellcheck disable=SC2086
         $PY teleop.py --sim --task "$STATIC_TASK" --episodes "$STATIC_EPISODES" --out "$data/static" \

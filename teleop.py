@@ -70,6 +70,9 @@ class Config:
                                               # the expert goes on from there; the base labels leave the push
                                               # out, so the arms learn to reach from imperfect stops while the
                                               # base learns to stop square
+    drive_push: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sim, mobile task: on its way the base is pushed
+                                              # off now and then by up to this each time (m along, m across,
+                                              # rad) and the expert steers back (DART); the labels leave it out
     raw: bool = False                         # store raw frames instead of compressed ones
     image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
                                               # sim, whose small renders JPEG blurs, jpeg on the robot
@@ -245,8 +248,8 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
                 session.attempts.append(stats)
                 writer.attrs.update({k: v for k, v in (("success", stats.success), ("stage", stats.stage))
                                      if v is not None})
-                if getattr(robot, "push_record", None) is not None:  # sim: the push, so a replay repeats it
-                    writer.attrs["push"] = list(robot.push_record)
+                if getattr(robot, "pushes", None):  # sim: the pushes, so a replay repeats them
+                    writer.attrs["pushes"] = [list(p) for p in robot.pushes]
                 if realtime:  # an operator is watching: how steady was this one
                     tqdm.write(timing_line(stats, robot.dt), file=sys.stderr)
                 if realtime and stats.hz < cfg.min_hz and rerecord(stats, cfg.min_hz):
@@ -298,7 +301,7 @@ def record_sim(cfg: Config) -> int:
     cfg.episodes successful episodes are written."""
     try:
         env = SimEnv(cfg.task, image_size=tuple(cfg.image_size), cameras=tuple(cfg.cameras),
-                     park_error=cfg.park_error, park_push=cfg.park_push)
+                     park_error=cfg.park_error, park_push=cfg.park_push, drive_push=cfg.drive_push)
     except ValueError as e:  # an unknown task: SimEnv's message names it and lists the valid ones
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -309,6 +312,7 @@ def record_sim(cfg: Config) -> int:
         if env.layout == "mobile" and not cfg.leaders:  # the yardstick for a policy's stops (evaluate.py)
             attrs["park_error"] = list(env.park_bound)
             attrs["park_push"] = list(env.push_bound)
+            attrs["drive_push"] = list(env.drive_push_bound)
         label = measured_base if cfg.base_label == "measured" else None
         steps = cfg.episode_len or env.episode_len
         if cfg.leaders:
@@ -484,6 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("cameras", choices=CAMERA_NAMES, metavar="CAM")
     add("park_error", metavar=("ALONG", "ACROSS", "YAW"))
     add("park_push", metavar=("ALONG", "ACROSS", "YAW"))
+    add("drive_push", metavar=("ALONG", "ACROSS", "YAW"))
     add("raw")
     add("image_codec", choices=("jpeg", "png"))
     add("keep_failed")
@@ -511,9 +516,11 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
         p.error("--replay and --sleep act on the robot; for open-loop replay in sim use evaluate.py --replay")
     if args.park_error is not None and (not args.sim or min(args.park_error) < 0):
         p.error(f"--park-error is 3 values >= 0 for the sim's expert, got {args.park_error}")
-    if any(args.park_push) and (not args.sim or args.leaders or min(args.park_push) < 0):
-        p.error(f"--park-push is 3 values >= 0 for the sim's scripted expert, got {args.park_push}"
-                + (" with --leaders" if args.leaders else ""))
+    for name in ("park_push", "drive_push"):
+        bound = getattr(args, name)
+        if any(bound) and (not args.sim or args.leaders or min(bound) < 0):
+            p.error(f"--{name.replace('_', '-')} is 3 values >= 0 for the sim's scripted expert, got {bound}"
+                    + (" with --leaders" if args.leaders else ""))
     if tuple(args.cameras) != d.cameras and not args.sim:
         p.error("--cameras picks the sim's cameras; the robot records the cameras its configuration names")
     return Config(**vars(args))

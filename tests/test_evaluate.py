@@ -527,26 +527,37 @@ def test_replay_with_the_recorded_noise_reproduces_the_recording(recording, tmp_
     assert (tmp_path / trial["video"]).stat().st_size > 0
 
 
-def test_a_pushed_recording_replays_with_its_push(tmp_path):
-    """The push is not in the actions, so a replay must repeat it at its step: without it the arms reach from
-    a stop 7.6 cm off the recorded one and the grasp misses."""
+def test_a_pushed_recording_replays_with_its_pushes(tmp_path):
+    """Pushes are not in the actions, so a replay must repeat each at its step: without the push off its stop
+    the arms reach from a stop 7.6 cm off the recorded one and the grasp misses; without the pushes on its
+    way the base drives elsewhere."""
     out = tmp_path / "data"
     assert teleop.main(["--sim", "--task", "open_drawer", "--episodes", "1", "--seed", "1", "--out", str(out),
                         "--image-size", str(H), str(W), "--cameras", "cam_high", "--base-label", "command",
-                        "--park-error", "0", "0", "0", "--park-push", "0.02", "0.08", "0.10"]) == 0
+                        "--park-error", "0", "0", "0", "--park-push", "0.02", "0.08", "0.10",
+                        "--drive-push", "0.05", "0.10", "0.15"]) == 0
     actions, attrs, cameras, size = evaluate.load_replay(out / "episode_0.hdf5", "open_drawer")
     assert attrs["success"] and list(attrs["park_push"]) == [0.02, 0.08, 0.1]
-    step, along, left, yaw, steps = attrs["push"]
-    assert step > 100 and abs(left) > 0.05 and steps == sim_env.PUSH_STEPS
+    assert list(attrs["drive_push"]) == [0.05, 0.1, 0.15]
+    pushes = np.asarray(attrs["pushes"])
+    assert pushes.shape[0] >= 2 and np.all(pushes[:, 4] == sim_env.PUSH_STEPS)
+    step, along, left, yaw, steps = pushes[-1]  # the push off the stop comes last
+    assert step > 100 and abs(left) > 0.05
     env = SimEnv("open_drawer", image_size=size, cameras=())
     try:
-        outcomes = []
-        for push in (attrs["push"], None):
-            trial = list(evaluate.replay_trial(env, actions, 1, None, evaluate.Timing(), push))
-            outcomes.append(bool(trial[-1]["success"]))
+        outcomes, paths = [], []
+        for kept in (pushes, pushes[:-1], pushes[-1:]):
+            trial = []
+            for obs in evaluate.replay_trial(env, actions, 1, None, evaluate.Timing(), kept):
+                trial.append((obs["success"], env.base_pose()))
+            outcomes.append(bool(trial[-1][0]))
+            poses = [pose for _, pose in trial]
+            paths.append(np.array(poses))
     finally:
         env.close()
-    assert outcomes == [True, False]
+    assert outcomes[:2] == [True, False]
+    n = min(len(paths[0]), len(paths[2]))
+    assert np.abs(paths[0][:n, :2] - paths[2][:n, :2]).max() > 0.03  # the pushes on the way moved it
 
 
 def test_replay_noise_seeds():

@@ -152,15 +152,17 @@ def test_a_push_slides_the_base_by_its_offset_and_stays_out_of_the_measured_velo
         c, s = np.cos(yaw0), np.sin(yaw0)
         moved = (c * (x - x0) + s * (y - y0), -s * (x - x0) + c * (y - y0), yaw - yaw0)
         np.testing.assert_allclose(moved, (0.05, -0.10, 0.2), atol=0.004)
-        assert env.push_record == [0, 0.05, -0.10, 0.2, 20]
+        assert env.pushes == [[0, 0.05, -0.10, 0.2, 20]]
         env.push((0.0, 0.05, 0.0), steps=20)
         env.step(hold)
         env.reset(seed=0)  # a push in progress ends with its episode
-        assert env._push_steps == 0 and not np.any(env._push) and env.push_record is None
+        assert env._push_steps == 0 and not np.any(env._push) and env.pushes == []
         with pytest.raises(ValueError, match="at least 1 step"):
             env.push((0.0, 0.05, 0.0), steps=0)
         with pytest.raises(ValueError, match="park_push must be 3 values >= 0"):
             SimEnv("open_drawer", cameras=(), park_push=(0.0, -0.1, 0.0))
+        with pytest.raises(ValueError, match="drive_push must be 3 values >= 0"):
+            SimEnv("open_drawer", cameras=(), drive_push=(0.05, 0.1))
     finally:
         env.close()
     static = SimEnv("transfer_cube", cameras=())
@@ -196,6 +198,47 @@ def test_a_pushed_expert_goes_on_from_where_it_was_pushed_and_its_scene_is_uncha
         assert pushed.success, f"the expert failed after its push, at stage {pushed.stage}"
     finally:
         square.close()
+        pushed.close()
+
+
+def base_path(env: SimEnv, seed: int) -> list[np.ndarray]:
+    """The expert's base poses in one scene until navigate is done."""
+    env.reset(seed=seed)
+    poses = []
+    while env.stage == 0 and env.t < env.episode_len:
+        poses.append(env.base_pose())
+        env.step(env.expert())
+    return poses
+
+
+def test_pushes_on_the_way_are_corrected_by_the_expert_and_leave_its_stop_and_scene():
+    """DART in the sim: pushed off its way, the expert steers back, and its labels are its own drive. A push that
+    never landed, or one the expert did not correct (a stop moved by it, as pushes near the approach point
+    did), fails here; that a push stays out of the labels is checked above."""
+    bound = (0.05, 0.10, 0.15)
+    plain, pushed = SimEnv("open_drawer", cameras=()), SimEnv("open_drawer", cameras=(), drive_push=bound)
+    try:
+        for seed in (1, 3):
+            p0, p1 = base_path(plain, seed), base_path(pushed, seed)
+            assert plain.task.park_goal(plain) == pytest.approx(pushed.task.park_goal(pushed), abs=1e-12)
+            np.testing.assert_array_equal(plain.task.park_error, pushed.task.park_error)
+            assert plain.task.drive_pushes is None  # no bound, no draw: earlier recordings' scenes as before
+            assert pushed.pushes, "no push on the way"
+            for _, along, left, yaw, steps in pushed.pushes:
+                assert steps == sim_env.PUSH_STEPS and np.all(np.abs([along, left, yaw]) <= bound)
+            gap = np.max(np.linalg.norm(np.array(p1)[:len(p0), :2] - np.array(p0)[:len(p1), :2], axis=1))
+            assert gap > 0.03, "the pushes did not move the base off the unpushed path"
+            stop_plain = sim_env.park_offset(plain.task.park_goal(plain), parked_pose(plain))
+            stop_pushed = sim_env.park_offset(pushed.task.park_goal(pushed), parked_pose(pushed))
+            assert np.all(np.abs(np.subtract(stop_plain, stop_pushed)) <= (0.012, 0.015, 0.02)), \
+                (stop_plain, stop_pushed)
+            for _ in range(pushed.episode_len - pushed.t):
+                pushed.step(pushed.expert())
+                if pushed.success:
+                    break
+            assert pushed.success, f"seed {seed}: the expert failed after pushes on its way, at stage {pushed.stage}"
+    finally:
+        plain.close()
         pushed.close()
 
 

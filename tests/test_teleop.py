@@ -284,10 +284,13 @@ def test_cli_records_only_the_cameras_asked_for_and_the_same_episode(recorded, t
     (["--sim", "--leaders", "--park-push", "0", "0.05", "0"], "with --leaders"),  # no expert to push
     (["--sim", "--park-push", "0", "-0.05", "0"], "--park-push is 3 values >= 0"),
     (["--sim", "--park-error", "0", "-0.05", "0"], "--park-error is 3 values >= 0"),
+    (["--drive-push", "0.05", "0.1", "0.15"], "--drive-push is 3 values >= 0 for the sim's scripted expert"),
+    (["--sim", "--leaders", "--drive-push", "0.05", "0.1", "0.15"], "with --leaders"),
+    (["--sim", "--drive-push", "0.05", "-0.1", "0.15"], "--drive-push is 3 values >= 0"),
 ])
 def test_parking_settings_are_for_the_sims_expert_only(args, message, capsys):
     with pytest.raises(SystemExit):
         teleop.parse_args(args)
     assert message in capsys.readouterr().err
-    cfg = teleop.parse_args(["--sim", "--park-push", "0.02", "0.08", "0.1"])
-    assert cfg.park_push == (0.02, 0.08, 0.1) and cfg.park_error is None
+    cfg = teleop.parse_args(["--sim", "--park-push", "0.02", "0.08", "0.1", "--drive-push", "0.05", "0.1", "0.15"])
+    assert cfg.park_push == (0.02, 0.08, 0.1) and cfg.park_error is None and cfg.drive_push == (0.05, 0.1, 0.15)
