@@ -27,6 +27,13 @@ def run_expert(env: SimEnv, seed: int) -> list[int]:
     return stages
 
 
+def finish_expert(env: SimEnv) -> bool:
+    """Let the expert go on from where the episode is, to its success or the episode's end."""
+    while not env.success and env.t < env.episode_len:
+        env.step(env.expert())
+    return env.success
+
+
 @pytest.mark.parametrize("task", list(TASKS))
 def test_expert_succeeds_and_stages_advance_in_order(task):
     env = SimEnv(task, cameras=())
@@ -191,11 +198,7 @@ def test_a_pushed_expert_goes_on_from_where_it_was_pushed_and_its_scene_is_uncha
         off = sim_env.park_offset(goal, stop)
         # the square stop is within about 1 cm and 0.02 rad of its goal, and the push adds its offset to it
         assert np.all(np.abs(np.subtract(off, push)) <= (0.015, 0.015, 0.025)), (off, push)
-        for _ in range(pushed.episode_len):
-            pushed.step(pushed.expert())
-            if pushed.success:
-                break
-        assert pushed.success, f"the expert failed after its push, at stage {pushed.stage}"
+        assert finish_expert(pushed), f"the expert failed after its push, at stage {pushed.stage}"
     finally:
         square.close()
         pushed.close()
@@ -232,11 +235,8 @@ def test_pushes_on_the_way_are_corrected_by_the_expert_and_leave_its_stop_and_sc
             stop_pushed = sim_env.park_offset(pushed.task.park_goal(pushed), parked_pose(pushed))
             assert np.all(np.abs(np.subtract(stop_plain, stop_pushed)) <= (0.012, 0.015, 0.02)), \
                 (stop_plain, stop_pushed)
-            for _ in range(pushed.episode_len - pushed.t):
-                pushed.step(pushed.expert())
-                if pushed.success:
-                    break
-            assert pushed.success, f"seed {seed}: the expert failed after pushes on its way, at stage {pushed.stage}"
+            assert finish_expert(pushed), \
+                f"seed {seed}: the expert failed after pushes on its way, at stage {pushed.stage}"
     finally:
         plain.close()
         pushed.close()
