@@ -105,7 +105,7 @@ for line in open(sys.argv[1]):
         if [ -n "$DATA" ]; then
             echo "# demonstrations reused from DATA=$data_given (a recording with the same settings); without DATA it records them"
         fi
-        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS PARK_ERROR PARK_PUSH POLICY STEPS LR_SCHEDULE \
+        for v in TASK STATIC_TASK EPISODES STATIC_EPISODES SIZE CAMERAS PARK_ERROR PARK_PUSH DRIVE_PUSH POLICY STEPS LR_SCHEDULE \
                  STATIC_PROB SEED TRIALS TRAIN_ARGS EVAL_ARGS EVAL_WORKERS; do
             printf '%s=%q ' "$v" "${!v}"
         done

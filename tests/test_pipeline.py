@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -58,6 +59,12 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     assert "TASK=transfer_cube" in command and "STEPS=4" in command and "CAMERAS=cam_high" in command
     assert command.rstrip().endswith("sim_pipeline.sh")
     assert "LR_SCHEDULE=cosine" in command  # the default schedule, recorded though the caller did not set it
+    # every setting the script reads changes what is recorded or trained, so each must be in the command
+    # (where the results and the data go excepted)
+    settings = re.findall(r"^([A-Z_]+)=\$\{\1:?-", (ROOT / "sim_pipeline.sh").read_text(), re.MULTILINE)
+    assert "DRIVE_PUSH" in settings
+    for name in set(settings) - {"PY", "OUT", "DATA", "RESULTS"}:
+        assert f"{name}=" in command, f"command.sh leaves out {name}"
     log = [json.loads(line) for line in (tmp_path / "res" / "log.jsonl").read_text().splitlines()]
     assert log[0]["lr"] < log[-1]["lr"], "the first steps of the cosine schedule are its warm-up"
     assert set(json.loads((tmp_path / "res" / "times.json").read_text())) == {"collect_s", "train_s", "evaluate_s"}
