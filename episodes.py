@@ -16,7 +16,7 @@ records) or, with image_codec "png", lossless PNG: the reference reader's cv2.im
 flat-shaded sim renders lose their small objects to JPEG's chroma subsampling (a 2-pixel red cube at 60x80
 turns dark grey) while PNG stores them exactly, in fewer bytes.
 
-    python episodes.py info DIR [DIR ...]           summary of each folder
+    python episodes.py info DIR [DIR ...]           summary of each folder, with a digest of its data
     python episodes.py check DIR [DIR ...]          validate every file, exit 1 if any is bad
     python episodes.py video FILE [--out PATH]      mp4 (H.264) of the cameras and a png of the actions
     python episodes.py export-lerobot DIR OUT       the episodes as a LeRobotDataset v3.0 (lerobot_format.py)
@@ -27,6 +27,7 @@ import argparse
 import contextlib
 import errno
 import faulthandler
+import hashlib
 import itertools
 import os
 import re
@@ -518,6 +519,33 @@ def find_episodes(dirs: str | Path | Sequence[str | Path]) -> list[Path]:
     return found
 
 
+def _dataset_names(f: h5py.File) -> list[str]:
+    names: list[str] = []
+    f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+    return sorted(names)
+
+
+def digest(folder: str | Path) -> str:
+    """SHA-256 of every episode's datasets (name, dtype, shape, values) in the folder, in episode order.
+
+    What a policy trains on, and nothing else: a re-recording of the same scenes gives the same digest
+    whatever its files' timestamps, HDF5 chunking or folder, so a result can name the data it came from.
+    """
+    folder = Path(folder)
+    h = hashlib.sha256()
+    for path in find_episodes(folder):
+        h.update(str(path.relative_to(folder) if path != folder else path.name).encode() + b"\0")
+        try:
+            with h5py.File(path, "r") as f:
+                for name in _dataset_names(f):
+                    values = np.ascontiguousarray(f[name][()])
+                    h.update(f"{name}|{values.dtype.str}|{values.shape}".encode() + b"\0")
+                    h.update(values.tobytes())
+        except (OSError, KeyError, RuntimeError, ValueError, TypeError) as e:
+            raise EpisodeError(f"{path}: cannot be read for its digest ({_reason(e)})") from None
+    return h.hexdigest()
+
+
 def check_episode(path: str | Path) -> list[str]:
     """Every problem found in one file (empty list = fine); decodes every frame and looks for NaN/inf."""
     try:
@@ -622,6 +650,7 @@ def _info(dirs: Sequence[str]) -> None:
         print(f"  cameras  {_one_or_mixed(cameras)}")
         print(f"  images   {_one_or_mixed(shapes)}, {_one_or_mixed(kinds)}")
         print(f"  sim      {_one_or_mixed(sims)}")
+        print(f"  digest   sha256 {digest(folder)} (of the datasets: equal for the same demonstrations)")
         if partial:
             print(f"  partial  {partial} (cut short by a hardware fault while recording; training skips them)")
         print(f"  {'action':<20}{'min':>10}{'max':>10}")
@@ -794,7 +823,8 @@ def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Inspect, validate and visualize ALOHA HDF5 episodes.")
     commands = parser.add_subparsers(dest="command", required=True)
-    info = commands.add_parser("info", help="episode count, lengths, cameras, action ranges per folder")
+    info = commands.add_parser("info", help="episode count, lengths, cameras, action ranges and a digest of the "
+                                            "data, per folder")
     info.add_argument("dirs", nargs="+", metavar="DIR", help="episode folders")
     check = commands.add_parser("check", help="validate every episode file; exit 1 if any is bad")
     check.add_argument("dirs", nargs="+", metavar="DIR", help="episode folders")

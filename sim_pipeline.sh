@@ -5,8 +5,9 @@
 # The defaults are the main job: a mobile task co-trained with static data, sized for two CPU cores. Every
 # setting can be changed from outside, e.g. a static task alone, or another budget:
 #   TASK=transfer_cube STATIC_TASK= EPISODES=50 STEPS=12000 TRIALS=50 bash sim_pipeline.sh
-# With RESULTS=DIR the evaluation's results.md/json, the training log and curve, the phase times and this
-# command are copied to DIR (the results/ folder the README cites); datasets and checkpoints stay in OUT.
+# With RESULTS=DIR the evaluation's results.md/json, the training log and curve, the phase times, the data's
+# summary and digest (data.txt) and this command are copied to DIR (the results/ folder the README cites);
+# datasets and checkpoints stay in OUT.
 set -euo pipefail
 # one block, so bash has read all of it before it runs any: editing this file mid-run cannot break the run
 {
@@ -94,6 +95,9 @@ echo "collect $(((t1 - t0) / 60)) min, train $(((t2 - t1) / 60)) min, evaluate $
 if [ -n "$RESULTS" ]; then
     mkdir -p "$RESULTS"
     cp "$OUT/eval/results.md" "$OUT/eval/results.json" "$OUT/$POLICY/curves.png" "$OUT/times.json" "$RESULTS/"
+    # what it was trained on: episodes, lengths, action ranges and a digest of the data, which a re-recording
+    # (or DATA reused) must match; folders named relative to the data folder
+    $PY episodes.py info "$data/$TASK" ${STATIC_TASK:+"$data/static"} | sed "s|^$data/||" > "$RESULTS/data.txt"
     # the training log, every 50th step and every validation: the curve without megabytes of rows
     $PY -c 'import json, sys
 for line in open(sys.argv[1]):

@@ -470,6 +470,31 @@ def test_cli_info_and_video(tmp_path):
     assert out.exists() and (out.parent / "clip_actions.png").exists()
 
 
+def test_digest_changes_with_the_data_and_nothing_else(tmp_path):
+    """A result names its demonstrations by digest, so a re-recording must match it and any edit must not."""
+    first = write(tmp_path / "a", compress=True)
+    write(tmp_path / "b", compress=True)  # the same steps, another folder, other file timestamps
+    assert episodes.digest(tmp_path / "a") == episodes.digest(tmp_path / "b")
+    # the same values laid out otherwise (chunked and gzip-compressed): still the same data
+    (tmp_path / "c").mkdir()
+    with h5py.File(first, "r") as src, h5py.File(tmp_path / "c" / first.name, "w") as dst:
+        names = []
+        src.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
+        for name in names:
+            dst.create_dataset(name, data=src[name][()], chunks=True, compression="gzip")
+        assert dst["action"].chunks != src["action"].chunks
+    assert episodes.digest(tmp_path / "c") == episodes.digest(tmp_path / "a")
+    with h5py.File(tmp_path / "b" / first.name, "r+") as f:
+        f["base_action"][3, 1] += 1e-3  # one base label
+    assert episodes.digest(tmp_path / "b") != episodes.digest(tmp_path / "a")
+    with h5py.File(tmp_path / "c" / first.name, "r+") as f:
+        f["observations/images/cam_high"][5, 100] ^= 1  # one byte of one frame
+    assert episodes.digest(tmp_path / "c") != episodes.digest(tmp_path / "a")
+    write(tmp_path / "a", make_steps(5), compress=True)  # one more episode
+    assert episodes.digest(tmp_path / "a") != episodes.digest(tmp_path / "b")
+    assert f"digest   sha256 {episodes.digest(tmp_path / 'a')}" in run_cli("info", tmp_path / "a").stdout
+
+
 def test_cli_errors_are_one_line(tmp_path):
     junk = tmp_path / "episode_0.hdf5"
     junk.write_bytes(b"not hdf5")

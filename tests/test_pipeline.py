@@ -9,6 +9,8 @@ from pathlib import Path
 
 import h5py
 
+import episodes
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -48,7 +50,10 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
     files = sorted(p.name for p in (tmp_path / "res").iterdir())
-    assert files == ["command.sh", "curves.png", "log.jsonl", "results.json", "results.md", "times.json"]
+    assert files == ["command.sh", "curves.png", "data.txt", "log.jsonl", "results.json", "results.md", "times.json"]
+    data = (tmp_path / "res" / "data.txt").read_text()
+    digest = episodes.digest(tmp_path / "run" / "data" / "transfer_cube")
+    assert data.startswith("transfer_cube: 2 episodes") and f"digest   sha256 {digest}" in data
     results = json.loads((tmp_path / "res" / "results.json").read_text())
     assert results["task"] == "transfer_cube" and len(results["trials"]) == 1 and results["policy"]["step"] == 4
     assert results["policy"]["camera_names"] == ["cam_high"]  # CAMERAS: what is recorded and what the policy sees
@@ -78,6 +83,7 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     assert json.loads((tmp_path / "res2" / "times.json").read_text())["collect_s"] is None
     command = (tmp_path / "res2" / "command.sh").read_text()
     assert "reused from DATA=" in command and "SEED=1" in command
+    assert (tmp_path / "res2" / "data.txt").read_text() == data  # the same demonstrations, named the same
     # ... and refuses data that is not what EPISODES says, before anything is trained or removed
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env={**again, "EPISODES": "3"},
                          capture_output=True, text=True, timeout=60)
