@@ -1,0 +1,3 @@
+# the command that made these results, from the repository root: the README's first command, on a fresh
+# clone (sim_pipeline.sh's defaults), on a 2-core CPU without native bf16 (so --precision auto trains in fp32):
+python3 -m venv .venv && .venv/bin/pip install -r requirements.txt && PYTHON=.venv/bin/python bash sim_pipeline.sh
