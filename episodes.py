@@ -519,6 +519,9 @@ def find_episodes(dirs: str | Path | Sequence[str | Path]) -> list[Path]:
     return found
 
 
+DIGEST_BLOCK_BYTES = 64 << 20  # digest reads a dataset this many bytes of rows at a time
+
+
 def _dataset_names(f: h5py.File) -> list[str]:
     names: list[str] = []
     f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
@@ -538,9 +541,13 @@ def digest(folder: str | Path) -> str:
         try:
             with h5py.File(path, "r") as f:
                 for name in _dataset_names(f):
-                    values = np.ascontiguousarray(f[name][()])
-                    h.update(f"{name}|{values.dtype.str}|{values.shape}".encode() + b"\0")
-                    h.update(values.tobytes())
+                    ds = f[name]
+                    h.update(f"{name}|{ds.dtype.str}|{ds.shape}".encode() + b"\0")
+                    # a block of rows at a time, so raw 480x640 frames need not all be in memory at once
+                    rows = max(1, DIGEST_BLOCK_BYTES // max(1, ds.dtype.itemsize * int(np.prod(ds.shape[1:]))))
+                    for start in range(0, ds.shape[0] if ds.ndim else 1, rows):
+                        block = ds[start:start + rows] if ds.ndim else ds[()]
+                        h.update(np.ascontiguousarray(block).tobytes())
         except (OSError, KeyError, RuntimeError, ValueError, TypeError) as e:
             raise EpisodeError(f"{path}: cannot be read for its digest ({_reason(e)})") from None
     return h.hexdigest()

@@ -470,7 +470,7 @@ def test_cli_info_and_video(tmp_path):
     assert out.exists() and (out.parent / "clip_actions.png").exists()
 
 
-def test_digest_changes_with_the_data_and_nothing_else(tmp_path):
+def test_digest_changes_with_the_data_and_nothing_else(tmp_path, monkeypatch):
     """A result names its demonstrations by digest, so a re-recording must match it and any edit must not."""
     first = write(tmp_path / "a", compress=True)
     write(tmp_path / "b", compress=True)  # the same steps, another folder, other file timestamps
@@ -484,6 +484,10 @@ def test_digest_changes_with_the_data_and_nothing_else(tmp_path):
             dst.create_dataset(name, data=src[name][()], chunks=True, compression="gzip")
         assert dst["action"].chunks != src["action"].chunks
     assert episodes.digest(tmp_path / "c") == episodes.digest(tmp_path / "a")
+    whole = episodes.digest(tmp_path / "a")
+    monkeypatch.setattr(episodes, "DIGEST_BLOCK_BYTES", 200)  # 3 rows of 14 floats at a time, frames 1 row each
+    assert episodes.digest(tmp_path / "a") == whole
+    monkeypatch.undo()
     with h5py.File(tmp_path / "b" / first.name, "r+") as f:
         f["base_action"][3, 1] += 1e-3  # one base label
     assert episodes.digest(tmp_path / "b") != episodes.digest(tmp_path / "a")
