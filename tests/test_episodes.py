@@ -478,9 +478,7 @@ def test_digest_changes_with_the_data_and_nothing_else(tmp_path, monkeypatch):
     # the same values laid out otherwise (chunked and gzip-compressed): still the same data
     (tmp_path / "c").mkdir()
     with h5py.File(first, "r") as src, h5py.File(tmp_path / "c" / first.name, "w") as dst:
-        names = []
-        src.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None)
-        for name in names:
+        for name in episodes._dataset_names(src):
             dst.create_dataset(name, data=src[name][()], chunks=True, compression="gzip")
         assert dst["action"].chunks != src["action"].chunks
     assert episodes.digest(tmp_path / "c") == episodes.digest(tmp_path / "a")
