@@ -29,8 +29,15 @@ from torch import Tensor, nn
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-BACKBONE_CHANNELS = 512  # ResNet18 layer4
+RESNET18_WIDTH = 64  # channels of ResNet18's first stage; torchvision's weights have this width
 BACKBONE_NORMS = ("frozen_bn", "group_norm")  # the backbone's normalization layers (NORMS below builds them)
+
+
+def check_backbone_width(width: int) -> None:
+    """Group norm takes 16 channels a group, so every stage's width must be a multiple of 16."""
+    if width < 16 or width % 16:
+        raise ValueError(f"backbone_width must be a positive multiple of 16 (ResNet18's is {RESNET18_WIDTH}), "
+                         f"got {width}")
 
 
 @dataclass
@@ -51,6 +58,7 @@ class ACTConfig:
     kl_weight: float = 10.0  # beta: weight of the KL term in the loss
     shared_backbone: bool = False  # one ResNet18 for all cameras (ACT) or one per camera (Mobile ALOHA)
     backbone_norm: str = "frozen_bn"  # frozen_bn (for ImageNet weights) or group_norm (trained from scratch)
+    backbone_width: int = RESNET18_WIDTH  # ResNet18's first-stage channels (layer4 has 8x); narrower is faster
     lr: float = 2e-5  # AdamW learning rate of everything but the backbones
     lr_backbone: float = 1e-5  # AdamW learning rate of the ResNet18 backbones
     weight_decay: float = 1e-4  # AdamW weight decay, all parameters
@@ -63,6 +71,7 @@ class ACTConfig:
             raise ValueError(f"hidden_dim {self.hidden_dim} must be a multiple of 4")
         if self.backbone_norm not in BACKBONE_NORMS:
             raise ValueError(f"backbone_norm must be one of {list(BACKBONE_NORMS)}, got {self.backbone_norm!r}")
+        check_backbone_width(self.backbone_width)
         for name in ("state_dim", "action_dim", "n_cameras", "chunk_size", "enc_layers", "dec_layers", "latent_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -80,9 +89,13 @@ PRESETS: dict[str, ACTConfig] = {
     # tests: every part present, each as small as it goes; no dropout, which only slows a 32-wide model down.
     # Group norm here too: trained from random weights without it, the backbone's output grows until its
     # token drowns the qpos token in the encoder's layer norm, and the policy ignores its inputs.
+    # A quarter-width ResNet18 (16 channels up to 128): at test image sizes the full width's weight gradients
+    # are most of a step.
     "tiny": ACTConfig(hidden_dim=32, dim_feedforward=64, enc_layers=1, dec_layers=1, nheads=2, chunk_size=10,
-                      dropout=0.0, backbone_norm="group_norm", lr=3e-3, lr_backbone=1e-4, batch_size=4),
+                      dropout=0.0, backbone_norm="group_norm", backbone_width=16, lr=3e-3, lr_backbone=1e-4,
+                      batch_size=4),
 }
+
 
 
 def from_preset(presets: dict, kind: str, preset: str, overrides: dict):
@@ -155,20 +168,22 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18(nn.Module):
-    """ResNet18 up to layer4 (512 channels, stride 32), named like torchvision's so its weight files load.
+    """ResNet18 up to layer4 (8 x width channels, stride 32), named like torchvision's so its weight files load.
 
-    norm "frozen_bn" is ResNet18 as ACT uses it, for ImageNet weights; "group_norm" for training from scratch."""
+    norm "frozen_bn" is ResNet18 as ACT uses it, for ImageNet weights; "group_norm" for training from scratch.
+    width 64 is ResNet18's; a narrower one has the same layers with fewer channels (and loads no ImageNet file)."""
 
-    def __init__(self, norm: str = "frozen_bn"):
+    def __init__(self, norm: str = "frozen_bn", width: int = RESNET18_WIDTH):
         super().__init__()
-        layer = NORMS[norm]
-        self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
-        self.bn1 = layer(64)
+        layer, w = NORMS[norm], width
+        self.channels = 8 * w  # layer4's output
+        self.conv1 = nn.Conv2d(3, w, 7, stride=2, padding=3, bias=False)
+        self.bn1 = layer(w)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
-        self.layer1 = nn.Sequential(BasicBlock(64, 64, 1, layer), BasicBlock(64, 64, 1, layer))
-        self.layer2 = nn.Sequential(BasicBlock(64, 128, 2, layer), BasicBlock(128, 128, 1, layer))
-        self.layer3 = nn.Sequential(BasicBlock(128, 256, 2, layer), BasicBlock(256, 256, 1, layer))
-        self.layer4 = nn.Sequential(BasicBlock(256, 512, 2, layer), BasicBlock(512, 512, 1, layer))
+        self.layer1 = nn.Sequential(BasicBlock(w, w, 1, layer), BasicBlock(w, w, 1, layer))
+        self.layer2 = nn.Sequential(BasicBlock(w, 2 * w, 2, layer), BasicBlock(2 * w, 2 * w, 1, layer))
+        self.layer3 = nn.Sequential(BasicBlock(2 * w, 4 * w, 2, layer), BasicBlock(4 * w, 4 * w, 1, layer))
+        self.layer4 = nn.Sequential(BasicBlock(4 * w, 8 * w, 2, layer), BasicBlock(8 * w, 8 * w, 1, layer))
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
@@ -283,11 +298,11 @@ class ACT(nn.Module):
         self.cfg = cfg
         d = cfg.hidden_dim
         # vision: ResNet18(s) and one 1x1 projection shared by all cameras
-        self.backbones = nn.ModuleList(ResNet18(cfg.backbone_norm)
+        self.backbones = nn.ModuleList(ResNet18(cfg.backbone_norm, cfg.backbone_width)
                                        for _ in range(1 if cfg.shared_backbone else cfg.n_cameras))
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(3, 1, 1), persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(3, 1, 1), persistent=False)
-        self.input_proj = nn.Conv2d(BACKBONE_CHANNELS, d, 1)
+        self.input_proj = nn.Conv2d(self.backbones[0].channels, d, 1)
         # CVAE encoder: [CLS, qpos, actions] -> (mu, logvar); training only
         self.cls_embed = nn.Embedding(1, d)
         self.encoder_joint_proj = nn.Linear(cfg.state_dim, d)
@@ -332,7 +347,7 @@ class ACT(nn.Module):
         else:
             features = torch.stack([backbone(x[:, i].contiguous(memory_format=layout))
                                     for i, backbone in enumerate(self.backbones)], dim=1)
-        features = features.permute(0, 2, 3, 1, 4).flatten(3)  # cameras side by side: (B, 512, h, n * w)
+        features = features.permute(0, 2, 3, 1, 4).flatten(3)  # cameras side by side: (B, C, h, n * w)
         features = self.input_proj(features)
         h, w = features.shape[-2:]
         return features.flatten(2).transpose(1, 2), sine_positions_2d(h, w, self.cfg.hidden_dim, images.device)
@@ -406,6 +421,10 @@ class ACT(nn.Module):
             problems.append(f"unexpected keys {unexpected}")
         if wrong := [f"{k} {tuple(state[k].shape)} != {tuple(v.shape)}" for k, v in expected.items()
                      if k in state and state[k].shape != v.shape]:
+            width = state["conv1.weight"].shape[0] if "conv1.weight" in state else None
+            if width is not None and width != self.cfg.backbone_width:
+                raise ValueError(f"{path}: a ResNet18 of width {width}, but this model's backbone_width is "
+                                 f"{self.cfg.backbone_width}; train with --backbone-width {width} to load it")
             problems.append(f"wrong shapes {wrong}")
         if problems:
             raise ValueError(f"{path}: not a torchvision resnet18 state dict: {'; '.join(problems)}")

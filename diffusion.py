@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from act import BACKBONE_CHANNELS, ResNet18, from_preset, sinusoid
+from act import RESNET18_WIDTH, ResNet18, check_backbone_width, from_preset, sinusoid
 
 
 @dataclass
@@ -41,6 +41,7 @@ class DiffusionConfig:
     n_cameras: int = 3  # images per sample
     chunk_size: int = 64  # actions denoised per query; a multiple of 2^(len(down_dims) - 1)
     shared_backbone: bool = False  # one ResNet18 for all cameras instead of one per camera
+    backbone_width: int = RESNET18_WIDTH  # ResNet18's first-stage channels (layer4 has 8x); narrower is faster
     num_keypoints: int = 32  # spatial-softmax keypoints per camera
     feature_dim: int = 64  # each camera's feature after the keypoints
     down_dims: tuple[int, ...] = (256, 512, 1024)  # U-Net channels at each resolution
@@ -70,6 +71,7 @@ class DiffusionConfig:
         for name in ("state_dim", "action_dim", "n_cameras", "num_keypoints", "feature_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        check_backbone_width(self.backbone_width)
 
 
 PRESETS: dict[str, DiffusionConfig] = {
@@ -79,7 +81,8 @@ PRESETS: dict[str, DiffusionConfig] = {
     "cpu": DiffusionConfig(down_dims=(64, 128, 256), step_embed_dim=64, shared_backbone=True, batch_size=8),
     # tests: every part present, each as small as it goes
     "tiny": DiffusionConfig(chunk_size=8, down_dims=(16, 32), n_groups=4, step_embed_dim=16, num_keypoints=4,
-                            feature_dim=8, shared_backbone=True, lr=1e-3, lr_backbone=1e-3, batch_size=4),
+                            feature_dim=8, shared_backbone=True, backbone_width=16, lr=1e-3, lr_backbone=1e-3,
+                            batch_size=4),
 }
 
 
@@ -153,8 +156,8 @@ class CameraEncoder(nn.Module):
 
     def __init__(self, cfg: DiffusionConfig):
         super().__init__()
-        self.backbone = ResNet18("group_norm")
-        self.pool = SpatialSoftmax(BACKBONE_CHANNELS, cfg.num_keypoints)
+        self.backbone = ResNet18("group_norm", cfg.backbone_width)
+        self.pool = SpatialSoftmax(self.backbone.channels, cfg.num_keypoints)
         self.out = nn.Linear(2 * cfg.num_keypoints, cfg.feature_dim)
 
     def forward(self, x: Tensor) -> Tensor:

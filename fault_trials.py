@@ -537,7 +537,7 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--cases", type=int, default=10_000, help="cases per target (default: %(default)s)")
     f.add_argument("--seed", type=int, default=0, help="seeds the cases (default: %(default)s)")
     f.add_argument("--case-timeout", type=float, default=5.0, help="seconds before a case counts as a hang")
-    f.add_argument("--json", action="store_true", help="print the results as JSON")
+    f.add_argument("--json", help="also write the results to this file, as JSON")
     k = sub.add_parser("kill", help="kill -9 of a sim recording at random moments; count corrupt files left")
     k.add_argument("--trials", type=int, default=50, help="kills (default: %(default)s)")
     k.add_argument("--seed", type=int, default=0, help="seeds the moments (default: %(default)s)")
@@ -577,7 +577,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if r["corrupt"] == 0 else 1
     results = fuzz(args.cases, args.seed, args.case_timeout)
     if args.json:
-        print(json.dumps(results, indent=2))
+        Path(args.json).write_text(json.dumps(results, indent=2))
     for r in results:
         print(f"{r['target']}: {r['cases']} cases, {r['ok']} read correctly, {r['refused']} refused with the "
               f"module's own error, {r['silent']} read without error but changed, {r['crash']} crashes, "

@@ -3,7 +3,7 @@
 Training learns only a representation; acting is retrieval from the demonstrations.
 
     BYOL (training, the image encoder only): two augmented views v1, v2 of each image;
-        online: ResNet18 (group norm) -> average pool (512) -> projector MLP -> predictor MLP
+        online: ResNet18 (group norm) -> average pool (8 x backbone_width) -> projector MLP -> predictor MLP
         target: a copy of the encoder and projector, moved towards the online one after every step
             (target = m * target + (1 - m) * online, m = target_momentum)
         loss = 2 - 2 cos(online(v1), target(v2)), symmetrized over the two views
@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from act import BACKBONE_CHANNELS, ResNet18, from_preset
+from act import RESNET18_WIDTH, ResNet18, check_backbone_width, from_preset
 
 
 @dataclass
@@ -38,6 +38,7 @@ class VINNConfig:
     n_cameras: int = 3  # images per sample
     chunk_size: int = 100  # actions each neighbour contributes (the paper's VINN + chunking)
     shared_backbone: bool = False  # one encoder for all cameras instead of one per camera
+    backbone_width: int = RESNET18_WIDTH  # ResNet18's first-stage channels (layer4 has 8x); narrower is faster
     projection_dim: int = 256  # BYOL's projector and predictor output
     hidden_dim: int = 4096  # BYOL's MLP hidden width
     target_momentum: float = 0.9  # the appendix's BYOL momentum: the target network's moving-average rate
@@ -60,13 +61,14 @@ class VINNConfig:
         for name in ("chunk_size", "n_cameras", "max_k", "projection_dim", "hidden_dim"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        check_backbone_width(self.backbone_width)
 
 
 PRESETS: dict[str, VINNConfig] = {
     "paper": VINNConfig(),
     "cpu": VINNConfig(hidden_dim=1024, projection_dim=128, shared_backbone=True, batch_size=32),
-    "tiny": VINNConfig(hidden_dim=32, projection_dim=16, shared_backbone=True, chunk_size=10, max_k=20,
-                       lr=1e-3, lr_backbone=1e-3, batch_size=8),
+    "tiny": VINNConfig(hidden_dim=32, projection_dim=16, shared_backbone=True, backbone_width=16, chunk_size=10,
+                       max_k=20, lr=1e-3, lr_backbone=1e-3, batch_size=8),
 }
 
 
@@ -87,11 +89,11 @@ def mlp(c_in: int, hidden: int, c_out: int) -> nn.Sequential:
 
 
 class Encoder(nn.Module):
-    """ResNet18 (group norm) and global average pooling: an image to 512 features."""
+    """ResNet18 (group norm) and global average pooling: an image to 8 x width features."""
 
-    def __init__(self):
+    def __init__(self, width: int):
         super().__init__()
-        self.backbone = ResNet18("group_norm")
+        self.backbone = ResNet18("group_norm", width)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.backbone(x).mean(dim=(2, 3))
@@ -136,8 +138,9 @@ class VINN(nn.Module):
         super().__init__()
         self.cfg = cfg
         n_enc = 1 if cfg.shared_backbone else cfg.n_cameras
-        self.encoders = nn.ModuleList(Encoder() for _ in range(n_enc))
-        self.projectors = nn.ModuleList(mlp(BACKBONE_CHANNELS, cfg.hidden_dim, cfg.projection_dim)
+        self.encoders = nn.ModuleList(Encoder(cfg.backbone_width) for _ in range(n_enc))
+        channels = self.encoders[0].backbone.channels
+        self.projectors = nn.ModuleList(mlp(channels, cfg.hidden_dim, cfg.projection_dim)
                                         for _ in range(n_enc))
         self.predictors = nn.ModuleList(mlp(cfg.projection_dim, cfg.hidden_dim, cfg.projection_dim)
                                         for _ in range(n_enc))
@@ -145,7 +148,7 @@ class VINN(nn.Module):
         self.target_projectors = copy.deepcopy(self.projectors).requires_grad_(False)
         # the retrieval index, one row per demonstrated step: its features, qpos and action, and the row of its
         # episode's last step (a chunk is the rows from here on, the last one repeated past the episode's end)
-        n, d = cfg.index_size, BACKBONE_CHANNELS * cfg.n_cameras
+        n, d = cfg.index_size, channels * cfg.n_cameras
         self.register_buffer("index_features", torch.zeros(n, d))
         self.register_buffer("index_qpos", torch.zeros(n, cfg.state_dim))
         self.register_buffer("index_actions", torch.zeros(n, cfg.action_dim))
@@ -201,7 +204,7 @@ class VINN(nn.Module):
     # --- retrieval ------------------------------------------------------------------------------------------
     @torch.no_grad()
     def features(self, images: Tensor) -> Tensor:
-        """(B, n_cams, 3, H, W) -> (B, 512 n_cams): each camera's online encoder features, times its weight."""
+        """(B, n_cams, 3, H, W) -> (B, C n_cams): each camera's online encoder features, times its weight."""
         self._check(images)
         weights = self.cfg.camera_weights or (1.0,) * self.cfg.n_cameras
         out = [weights[c] * self.encoders[0 if len(self.encoders) == 1 else c](images[:, c]).float()

@@ -150,7 +150,7 @@ def randomized_resnet_file(path, seed: int = 1) -> dict:
 def test_load_backbone_reads_a_torchvision_file(tmp_path):
     path = tmp_path / "resnet18.pth"
     state = randomized_resnet_file(path)
-    model = ACT(make_config("tiny", n_cameras=2, backbone_norm="frozen_bn"))
+    model = ACT(make_config("tiny", n_cameras=2, backbone_norm="frozen_bn", backbone_width=64))
     model.load_backbone(str(path))
     for backbone in model.backbones:
         loaded = backbone.state_dict()
@@ -160,7 +160,7 @@ def test_load_backbone_reads_a_torchvision_file(tmp_path):
 
 def test_load_backbone_refuses_bad_files(tmp_path):
     state = randomized_resnet_file(tmp_path / "good.pth")
-    model = ACT(make_config("tiny", n_cameras=1, backbone_norm="frozen_bn"))
+    model = ACT(make_config("tiny", n_cameras=1, backbone_norm="frozen_bn", backbone_width=64))
     cases = {
         "missing.pth": ({k: v for k, v in state.items() if k != "layer4.1.bn2.bias"}, "layer4.1.bn2.bias"),
         "shape.pth": (dict(state, **{"conv1.weight": torch.zeros(64, 3, 3, 3)}), "conv1.weight"),
@@ -179,6 +179,24 @@ def test_load_backbone_refuses_bad_files(tmp_path):
             model.load_backbone(path)
         assert words in str(error.value), name
     assert torch.equal(before, model.backbones[0].conv1.weight)  # nothing half-loaded
+
+
+def test_a_narrower_backbone_keeps_resnet18s_layers_and_refuses_a_full_width_file(tmp_path):
+    narrow, full = ResNet18("group_norm", 16), ResNet18("group_norm")
+    assert list(narrow.state_dict()) == list(full.state_dict())  # the same layers, by torchvision's names
+    shapes = {k: v.shape for k, v in narrow.state_dict().items()}
+    assert shapes["conv1.weight"] == (16, 3, 7, 7) and shapes["layer4.1.conv2.weight"] == (128, 128, 3, 3)
+    assert narrow.channels == 128 and narrow(torch.rand(2, 3, 64, 64)).shape == (2, 128, 2, 2)
+    model = ACT(make_config("tiny", n_cameras=2, backbone_norm="frozen_bn", backbone_width=32))
+    assert model.input_proj.in_channels == 256
+    assert model.predict(torch.rand(1, 2, 3, 24, 32), torch.zeros(1, 14)).shape == (1, model.cfg.chunk_size, 16)
+    randomized_resnet_file(tmp_path / "resnet18.pth")
+    with pytest.raises(ValueError, match=r"resnet18\.pth: a ResNet18 of width 64, .*backbone_width is 32.*"
+                                         r"--backbone-width 64"):
+        model.load_backbone(str(tmp_path / "resnet18.pth"))
+    for width in (0, 8, 40):
+        with pytest.raises(ValueError, match=f"backbone_width must be a positive multiple of 16.*got {width}"):
+            make_config("tiny", backbone_width=width)
 
 
 def test_param_groups_put_exactly_the_backbones_at_lr_backbone():

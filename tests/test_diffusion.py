@@ -117,10 +117,10 @@ def test_shapes_padding_and_bad_input():
 
 def test_a_tiny_policy_learns_towards_two_demonstrations_chunks():
     """Two observations, each with its own chunk. Training lowers the noise-prediction loss, and DDIM from
-    fresh noise lands nearer the chunks than it did untrained. (A weak check: the `tiny` U-Net learns slowly;
-    its first resolution's features reach the output only through the halved one, as in the reference's
-    U-Net, and 16 channels there are narrow. Reaching the chunks takes about 1000 steps at 64/128 channels.)"""
-    policy = tiny_policy()
+    fresh noise lands nearer the chunks than it did untrained. The U-Net is widened to 64/128 channels: the
+    `tiny` one's 16 channels learn too slowly for a check in 400 steps (its first resolution's features reach
+    the output only through the halved one, as in the reference's U-Net)."""
+    policy = tiny_policy(down_dims=(64, 128), n_groups=8)
     k = policy.cfg.chunk_size
     t = torch.linspace(0, 1, k)[:, None]
     chunks = torch.stack([0.8 * torch.sin(3 * t + torch.arange(16) * 0.2),
@@ -144,9 +144,9 @@ def test_a_tiny_policy_learns_towards_two_demonstrations_chunks():
         optimizer.step()
         policy.after_step()
         losses.append(float(loss.detach()))
-    assert np.mean(losses[-20:]) < 0.8 * np.mean(losses[:20]), (losses[:20], losses[-20:])
+    assert np.mean(losses[-20:]) < 0.5 * np.mean(losses[:20]), (losses[:20], losses[-20:])
     trained = error()
-    assert trained < 0.9 * untrained, (trained, untrained)
+    assert trained < 0.8 * untrained, (trained, untrained)
 
 
 def test_the_schedule_survives_a_cast_to_bf16():

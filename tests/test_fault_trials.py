@@ -1,10 +1,24 @@
 """The fuzz trials, small: no parser or reader may crash or hang on corrupted input, and the report says so."""
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import fault_trials
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def test_fuzzing_finds_no_crash_and_no_hang():
-    results = fault_trials.fuzz(cases=200, seed=1, timeout=5.0)
+
+def test_fuzzing_finds_no_crash_and_no_hang(tmp_path):
+    # in a fresh process, as a user runs it: forking one case at a time from the suite's process, grown by the
+    # trainings before it, took ten times as long
+    out = tmp_path / "fuzz.json"
+    command = ["fault_trials.py", "fuzz", "--cases", "200", "--seed", "1", "--json", str(out)]
+    res = subprocess.run([sys.executable, *command], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    results = json.loads(out.read_text())
+    assert "episode reader: 200 cases" in res.stdout
     assert [r["target"].split(" ")[0] for r in results] == ["status", "Tracer", "episode"]
     for r in results:
         assert r["cases"] == 200 and r["crash"] == 0 and r["hang"] == 0, r["examples"]

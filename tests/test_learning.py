@@ -56,8 +56,9 @@ def trained(demo: Path, out: Path, **overrides) -> Path:
 
 def test_a_trained_policy_reaches_the_cube_an_untrained_one_does_not(demo, tmp_path):
     untrained, _ = rollout(trained(demo, tmp_path / "untrained", steps=1, val_every=1, lr=0.0, lr_backbone=0.0))
-    # about 90 s on two cores; the learning rate decays to zero by the last step
-    closest, stage = rollout(trained(demo, tmp_path / "trained", steps=1000, val_every=1000,
+    # about 20 s on two cores; the learning rate decays to zero by the last step. (Trained with seeds 0-3 the
+    # hand came within 0.9-1.2 cm and closed on the cube; untrained it stays 8.8 cm away.)
+    closest, stage = rollout(trained(demo, tmp_path / "trained", steps=500, val_every=500,
                                      lr_schedule="cosine", warmup_steps=50))
     assert untrained > 0.04, f"untrained, the hand came within {100 * untrained:.1f} cm of the cube"
     assert closest < 0.02, (f"trained, the hand came no closer than {100 * closest:.1f} cm to the cube "
