@@ -97,7 +97,6 @@ PRESETS: dict[str, ACTConfig] = {
 }
 
 
-
 def from_preset(presets: dict, kind: str, preset: str, overrides: dict):
     """A copy of presets[preset] with some fields changed; names are checked so a typo fails loudly.
     Shared by every policy's make_config (kind names the policy in the messages)."""
