@@ -4,3 +4,6 @@ TASK=open_drawer STATIC_TASK=transfer_cube EPISODES=50 STATIC_EPISODES=50 SIZE=1
 # and the same policy on 50 more unseen scene seeds (more_seeds/):
 python evaluate.py --ckpt runs/od_w32_qn05/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
     --seed 100050 --workers 2 --out runs/od_w32_qn05/eval_b
+# and in the scenes of its own demonstrations (training_seeds/, a diagnosis):
+python evaluate.py --ckpt runs/od_w32_qn05/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+    --training-seeds --workers 2 --out runs/od_w32_qn05/eval_train
