@@ -22,17 +22,22 @@ TRIALS=${TRIALS:-50}
 STEPS_ACT=${STEPS_ACT:-12000}          # training steps per policy class (VINN's are BYOL steps)
 STEPS_DIFFUSION=${STEPS_DIFFUSION:-12000}
 STEPS_VINN=${STEPS_VINN:-4000}
-PARK_PUSH=${PARK_PUSH:-}               # open_drawer's demonstrations (see sim_pipeline.sh)
-PARK_ERROR=${PARK_ERROR:-}
+# open_drawer's demonstrations (see sim_pipeline.sh): DART, the recipe that did best for ACT (results/, README)
+PARK_ERROR=${PARK_ERROR-"0.02 0.08 0.10"}
+PARK_PUSH=${PARK_PUSH-}
+DRIVE_PUSH=${DRIVE_PUSH-"0.05 0.10 0.15"}
 OUT=${OUT:-runs/table2}                # datasets and checkpoints (not in git)
 RESULTS_ROOT=${RESULTS_ROOT:-results/table2}
 
 static_task() { if [ "$1" = transfer_cube ]; then echo insertion; else echo transfer_cube; fi; }
+
 steps_of() { case "$1" in act) echo "$STEPS_ACT";; diffusion) echo "$STEPS_DIFFUSION";; *) echo "$STEPS_VINN";; esac; }
 
 mkdir -p "$RESULTS_ROOT"
 for task in $TASKS; do
     data=$OUT/$task/data   # recorded by the first run of the task, reused by the others
+    park_error=$PARK_ERROR park_push=$PARK_PUSH drive_push=$DRIVE_PUSH   # the expert's parking: a mobile task's
+    if [ "$task" = transfer_cube ]; then park_error= park_push= drive_push=; fi
     for policy in $POLICIES; do
         for p in $STATIC_PROBS; do
             if [ "$p" = 0 ]; then how=mobile_only; else how=cotrained; fi
@@ -47,7 +52,8 @@ for task in $TASKS; do
             env "${reuse[@]}" PYTHON="$PY" TASK="$task" STATIC_TASK="$(static_task "$task")" EPISODES="$EPISODES" \
                 STATIC_EPISODES="$EPISODES" SIZE="$SIZE" CAMERAS="$CAMERAS" POLICY="$policy" \
                 STEPS="$(steps_of "$policy")" STATIC_PROB="$p" SEED="$SEED" TRIALS="$TRIALS" \
-                PARK_ERROR="$PARK_ERROR" PARK_PUSH="$PARK_PUSH" OUT="$OUT/$task/$policy-$how-s$SEED" \
+                PARK_ERROR="$park_error" PARK_PUSH="$park_push" DRIVE_PUSH="$drive_push" \
+                OUT="$OUT/$task/$policy-$how-s$SEED" \
                 RESULTS="$results" bash sim_pipeline.sh
             if [ ! -d "$data/$task" ]; then   # keep this run's recording for the task's other runs
                 rm -rf "$data" && mv "$OUT/$task/$policy-$how-s$SEED/data" "$data"
