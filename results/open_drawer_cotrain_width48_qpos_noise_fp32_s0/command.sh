@@ -19,4 +19,8 @@ PYTHONPATH=. python $d/park_vs_scene.py $d/results.json $d/more_seeds/results.js
     results/open_drawer_cotrain_width32_fp32_s0/results.json \
     results/open_drawer_cotrain_width32_qpos_noise_fp32_s0/results.json \
     results/open_drawer_cotrain_width32_qpos_noise_fp32_s0/more_seeds/results.json \
-    results/open_drawer_cotrain_drive_push_s0/results.json
+    results/open_drawer_cotrain_width32_fp32_s0/more_seeds/results.json \
+    results/open_drawer_cotrain_drive_push_s0/results.json results/open_drawer_cotrain_drive_push_s0/more_seeds/results.json \
+    results/open_drawer_cotrain_16k_s0/results.json results/open_drawer_cotrain_16k_s0/more_seeds/results.json \
+    results/open_drawer_cotrain_wide_park_s0/results.json results/open_drawer_cotrain_wide_park_s0/more_seeds/results.json \
+    results/open_drawer_mobile_only_s1/results.json
