@@ -384,6 +384,7 @@ def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int
     obs = env.reset(seed=seed)
     executor.reset()
     goal = env.task.park_goal(env) if record is not None else None
+    start = env.base_pose().copy()
     track: list[tuple[np.ndarray, int]] = []
     try:
         yield obs
@@ -396,7 +397,7 @@ def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int
             yield obs
     finally:
         if goal is not None:
-            record["park"] = park_record(goal, track, park_bounds)
+            record["park"] = park_record(goal, track, park_bounds, start)
 
 
 # a stop: over the next 0.5 s the base moves less than 5 mm and turns less than 0.01 rad (not a turn on the spot)
@@ -404,14 +405,16 @@ PARK_SETTLE_STEPS, PARK_SETTLE_M, PARK_SETTLE_RAD = 25, 0.005, 0.01
 
 
 def park_record(goal: tuple[float, float, float], track: Sequence[tuple[np.ndarray, int]],
-                bounds: Sequence[float] = DEMONSTRATED_PARK) -> dict:
+                bounds: Sequence[float] = DEMONSTRATED_PARK, start: Sequence[float] | None = None) -> dict:
     """Where the base stopped once the navigate stage was done, relative to the square goal the expert parks
     near: (along, across, yaw) in m and rad, and whether that lies within `bounds`, the range of the
     demonstrations' stops (sim_env.demonstrated_park). A policy that stops outside it reaches from where no
-    demonstration did."""
+    demonstration did. With the `start` pose, also the goal as seen from it (what the cameras show at the
+    start), from which parking_summary tells whether the stops follow the scene."""
     done = [t for t, (_, stage) in enumerate(track) if stage >= 1]
     if not done:
         return {"navigated": False}
+    seen = {} if start is None else {"goal_from_start": [round(float(v), 4) for v in park_offset(start, goal)]}
     poses = np.array([pose for pose, _ in track])
     later = poses[PARK_SETTLE_STEPS:] - poses[:-PARK_SETTLE_STEPS] if len(poses) > PARK_SETTLE_STEPS else poses[:0]
     settled = (np.linalg.norm(later[:, :2], axis=1) < PARK_SETTLE_M) & (np.abs(later[:, 2]) < PARK_SETTLE_RAD)
@@ -421,7 +424,25 @@ def park_record(goal: tuple[float, float, float], track: Sequence[tuple[np.ndarr
     along, across, yaw = park_offset(goal, poses[stop])
     inside = all(abs(v) <= bound for v, bound in zip((along, across, yaw), bounds, strict=True))
     return {"navigated": True, "settled": True, "step": stop, "along_m": round(float(along), 4),
-            "across_m": round(float(across), 4), "yaw_rad": round(float(yaw), 4), "inside_demonstrated": inside}
+            "across_m": round(float(across), 4), "yaw_rad": round(float(yaw), 4), "inside_demonstrated": inside,
+            **seen}
+
+
+def follows_scene(stops: Sequence[dict]) -> dict | None:
+    """How much of the goal's sideways offset (as seen from the start) the stops follow: 1 + the slope of a
+    least-squares fit of the stop's error across the goal to that offset and the goal's yaw. An expert's error
+    is a random draw per scene (about 1); a policy that drives the same path whatever its cameras show stops
+    off by minus the offset (about 0), as ACT does before its backbone has learned the scene. R^2 says how much
+    of the error the scene explains. None with too few stops to fit."""
+    rows = [r["park"] for r in stops if "goal_from_start" in r["park"]]
+    if len(rows) < 8:
+        return None
+    X = np.array([[p["goal_from_start"][1], p["goal_from_start"][2], 1.0] for p in rows])
+    y = np.array([p["across_m"] for p in rows])
+    coef = np.linalg.lstsq(X, y, rcond=None)[0]
+    spread = ((y - y.mean()) ** 2).sum()
+    r2 = 1.0 - ((y - X @ coef) ** 2).sum() / spread if spread > 0 else 0.0
+    return {"follows": round(float(1.0 + coef[0]), 3), "r2": round(float(r2), 3), "stops": len(rows)}
 
 
 def parking_summary(records: Sequence[dict], bounds: Sequence[float] = DEMONSTRATED_PARK) -> dict | None:
@@ -441,6 +462,9 @@ def parking_summary(records: Sequence[dict], bounds: Sequence[float] = DEMONSTRA
     for where, inside in (("inside", True), ("outside", False)):
         mine = [r for r in stops if r["park"]["inside_demonstrated"] == inside]
         summary[f"next_stage_from_{where}"] = [sum(r["stage"] >= 2 for r in mine), len(mine)]
+    follows = follows_scene(stops)
+    if follows is not None:
+        summary["follows_scene"] = follows
     return summary
 
 
@@ -871,7 +895,10 @@ def report(results: dict) -> str:
             f"yaw {park['yaw_rad']['median']:.3f} rad (p90 {park['yaw_rad']['p90']:.3f}); "
             f"{park['inside_demonstrated']}/{park['stops']} inside the range of the demonstrations' stops "
             f"({100 * b['along_m']:g} cm, {100 * b['across_m']:g} cm, {b['yaw_rad']:g} rad). The next stage "
-            f"succeeded from {k_in}/{n_in} stops inside and {k_out}/{n_out} outside.")
+            f"succeeded from {k_in}/{n_in} stops inside and {k_out}/{n_out} outside."
+            + (f" The stops follow the goal's sideways offset by {park['follows_scene']['follows']:.2f} of it (1: "
+               f"as the expert; 0: the same path whatever the scene; R^2 {park['follows_scene']['r2']:.2f})."
+               if park.get("follows_scene") else ""))
     lat = results["latency"]
     if lat:
         lines.append(f"Inference {lat['mean_ms']:.1f} ms per query (p50 {lat['p50_ms']:.1f}, p95 {lat['p95_ms']:.1f}, "

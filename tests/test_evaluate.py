@@ -693,6 +693,29 @@ def test_park_record_measures_the_settled_stop_in_the_goals_frame():
     assert summary["next_stage_from_inside"] == [0, 1] and summary["next_stage_from_outside"] == [1, 1]
 
 
+def test_follows_scene_tells_a_policy_that_steers_from_one_that_drives_the_same_path():
+    goal, start = (1.0, 2.0, math.pi / 2), (0.0, 0.0, math.pi / 2)  # the start faces +y, as the goal does
+    still = [(np.array([0.97, 2.06, math.pi / 2 + 0.1]), 1) for t in range(40)]
+    seen = evaluate.park_record(goal, still, start=start)["goal_from_start"]
+    assert seen == pytest.approx([2.0, -1.0, 0.0], abs=1e-4)  # 2 m ahead of the start, 1 m to its right
+    assert "goal_from_start" not in evaluate.park_record(goal, still)
+    rng = np.random.default_rng(0)
+    offsets = rng.uniform(-0.3, 0.3, 60)
+    yaws = rng.uniform(-0.3, 0.3, 60)
+
+    def stops(across):
+        return [{"stage": 1, "park": {"settled": True, "along_m": 0.0, "across_m": float(a), "yaw_rad": 0.0,
+                                      "inside_demonstrated": True, "goal_from_start": [1.5, float(o), float(w)]}}
+                for a, o, w in zip(across, offsets, yaws, strict=True)]
+    same_path = evaluate.follows_scene(stops(0.02 - offsets + 0.5 * yaws))  # a fixed stop: off by minus the offset
+    assert same_path["follows"] == pytest.approx(0.0, abs=1e-6) and same_path["r2"] == pytest.approx(1.0)
+    expert = evaluate.follows_scene(stops(rng.uniform(-0.08, 0.08, 60)))  # its own random error per scene
+    assert abs(expert["follows"] - 1.0) < 0.2 and expert["r2"] < 0.3
+    assert evaluate.follows_scene(stops(-offsets)[:7]) is None  # too few stops to fit
+    fit = evaluate.parking_summary(stops(0.02 - offsets))["follows_scene"]
+    assert fit["stops"] == 60 and fit["follows"] == pytest.approx(0.0, abs=1e-6)
+
+
 @pytest.mark.parametrize("task, seeds", [("open_drawer", (0, 7, 9)), ("mobile_handover", (0, 5))])
 def test_the_experts_own_stops_lie_inside_the_demonstrated_parking_range(task, seeds):
     """The yardstick for a policy's stops: the expert's, measured the same way, must pass it (physics only;
