@@ -30,7 +30,6 @@ OUT=${OUT:-runs/table2}                # datasets and checkpoints (not in git)
 RESULTS_ROOT=${RESULTS_ROOT:-results/table2}
 
 static_task() { if [ "$1" = transfer_cube ]; then echo insertion; else echo transfer_cube; fi; }
-
 steps_of() { case "$1" in act) echo "$STEPS_ACT";; diffusion) echo "$STEPS_DIFFUSION";; *) echo "$STEPS_VINN";; esac; }
 
 mkdir -p "$RESULTS_ROOT"
