@@ -70,6 +70,8 @@ class TrainConfig:
     backbone_norm: str | None = None  # frozen_bn or group_norm in the backbone (default: the preset's)
     backbone_width: int | None = None  # ResNet18's first-stage channels, 64 as torchvision's (ImageNet weights
                                        # need it); a narrower one is faster on a CPU (default: the preset's)
+    dec_layers: int | None = None   # ACT's decoder layers (default: the preset's); the reference code's action head
+                                    # reads the first of its 7, so 1 is the depth that code trains
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
     cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
     augment: bool | None = None     # random 95% crop, rotation within 5 degrees and colour jitter, shared by all
@@ -556,7 +558,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     model_cls, config_cls, config_from_preset = POLICIES[cfg.policy]
     overrides = {k: v for k, v in (("lr", cfg.lr), ("lr_backbone", cfg.lr_backbone),
                                    ("batch_size", cfg.batch_size), ("backbone_norm", cfg.backbone_norm),
-                                   ("backbone_width", cfg.backbone_width))
+                                   ("backbone_width", cfg.backbone_width), ("dec_layers", cfg.dec_layers))
                  if v is not None}
     if cfg.shared_backbone:
         overrides["shared_backbone"] = True
@@ -781,6 +783,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("shared_backbone")
     add("backbone_norm", choices=BACKBONE_NORMS)
     add("backbone_width", metavar="CHANNELS")
+    add("dec_layers", metavar="N")
     add("image_size", metavar=("H", "W"))
     add("cameras", metavar="CAM")
     add("augment")

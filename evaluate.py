@@ -727,8 +727,8 @@ def _run_parallel(cfg: Config, seeds: list[int]) -> tuple[list[dict], Timing]:
 
 # the settings of cotrain.TrainConfig that results.json repeats
 TRAINING_KEYS = ("policy", "preset", "steps", "pretrain_steps", "batch_size", "lr", "lr_schedule", "static_prob",
-                 "shared_backbone", "backbone_width", "image_size", "cameras", "augment", "qpos_noise", "precision",
-                 "seed")
+                 "shared_backbone", "backbone_width", "dec_layers", "image_size", "cameras", "augment", "qpos_noise",
+                 "precision", "seed")
 
 
 def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, max_steps: int) -> dict:

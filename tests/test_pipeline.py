@@ -9,6 +9,7 @@ from pathlib import Path
 
 import h5py
 
+import cotrain
 import episodes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +46,7 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     """The one-command experiment script, tiny: static task alone, results copied with the command."""
     env = {**os.environ, "PYTHON": sys.executable, "TASK": "transfer_cube", "STATIC_TASK": "", "EPISODES": "2",
            "SIZE": "24 32", "CAMERAS": "cam_high", "STEPS": "4", "TRIALS": "1",
-           "TRAIN_ARGS": "--preset tiny --workers 0 --val-every 2 --backbone-width 32 --qpos-noise 0.01",
+           "TRAIN_ARGS": "--preset tiny --workers 0 --val-every 2 --backbone-width 32 --dec-layers 2 --qpos-noise 0.01",
            "EVAL_ARGS": "--max-steps 20 --videos 0", "OUT": str(tmp_path / "run"), "RESULTS": str(tmp_path / "res")}
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
@@ -59,6 +60,9 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     assert results["policy"]["camera_names"] == ["cam_high"]  # CAMERAS: what is recorded and what the policy sees
     training = results["policy"]["training"]  # what tells runs apart in a table of them
     assert (training["backbone_width"], training["qpos_noise"], training["preset"]) == (32, 0.01, "tiny")
+    assert training["dec_layers"] == 2  # the tiny preset has 1: the flag must reach the model, not only the log
+    model_config = cotrain.read_checkpoint(tmp_path / "run" / "act" / "policy_last.ckpt", "act")["config"]
+    assert (model_config["dec_layers"], model_config["backbone_width"]) == (2, 32)
     with h5py.File(tmp_path / "run" / "data" / "transfer_cube" / "episode_0.hdf5") as f:
         assert list(f["observations/images"]) == ["cam_high"]
     assert not (tmp_path / "run" / "data" / "static").exists()  # STATIC_TASK empty: no co-training data
