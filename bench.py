@@ -5,6 +5,7 @@ runs in a fresh process so that its peak memory is its own.
 
     python bench.py                                  # everything, defaults sized for a 2-core CPU
     python bench.py --only train --presets tiny cpu --image-size 120 160 --steps 5
+    python bench.py --only train --presets cpu --variants dec_layers=4 dec_layers=1   # config changes side by side
     python bench.py --only infer --device cuda       # latency per query at 120x160 and 480x640
     python bench.py --only data --data data/mobile_handover --workers 0 2
     python bench.py --only teleop --teleop-steps 500   # the 50 Hz recording loop against an emulated robot
@@ -17,6 +18,7 @@ runs in a fresh process so that its peak memory is its own.
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import resource
 import statistics
@@ -61,6 +63,21 @@ def sync(device) -> None:
         torch.cuda.synchronize()
 
 
+def parse_variant(text: str) -> dict:
+    """'dec_layers=1,shared_backbone=True' -> {'dec_layers': 1, 'shared_backbone': True}: config fields to change
+    (the names are checked against the policy's config when it is built); '' is the preset itself."""
+    overrides = {}
+    for item in filter(None, text.split(",")):
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip() or not value.strip():
+            raise ValueError(f"--variants: expected FIELD=VALUE[,FIELD=VALUE...], got {item!r} in {text!r}")
+        try:
+            overrides[name.strip()] = ast.literal_eval(value.strip())
+        except (ValueError, SyntaxError):
+            overrides[name.strip()] = value.strip()  # a plain word, e.g. backbone_norm=group_norm
+    return overrides
+
+
 def build(policy: str, preset: str, **overrides):
     model_cls, _, make_config = POLICIES[policy]
     cfg = make_config(preset, **overrides)
@@ -68,9 +85,9 @@ def build(policy: str, preset: str, **overrides):
 
 
 def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | None,
-                channels_last: bool = False, policy: str = "act") -> dict:
+                channels_last: bool = False, policy: str = "act", variant: str = "") -> dict:
     """Median time of a full optimizer step (forward, loss, backward, AdamW) after a warm-up step."""
-    cfg, model = build(policy, preset, **({"batch_size": batch} if batch else {}))
+    cfg, model = build(policy, preset, **{**parse_variant(variant), **({"batch_size": batch} if batch else {})})
     model = model.to(device).train()
     if channels_last:
         model.to(memory_format=torch.channels_last)
@@ -92,16 +109,17 @@ def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | 
             times.append(time.perf_counter() - t0)
     s = statistics.median(times)
     peak = torch.cuda.max_memory_allocated() / 2**20 if device.type == "cuda" else peak_rss_mb()
-    return {"what": "train", "policy": policy, "preset": preset, "image_size": list(size), "batch": cfg.batch_size,
+    return {"what": "train", "policy": policy, "preset": preset, "variant": variant, "image_size": list(size),
+            "batch": cfg.batch_size,
             "bf16": bf16, "channels_last": channels_last, "s_per_step": s, "samples_per_s": cfg.batch_size / s,
             "peak_mb": peak, "params_m": sum(p.numel() for p in model.parameters() if p.requires_grad) / 1e6}
 
 
 @torch.inference_mode()
 def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last: bool = False,
-                policy: str = "act") -> dict:
+                policy: str = "act", variant: str = "") -> dict:
     """Latency of one query at batch 1 (the robot's case; Diffusion: its DDIM steps), median over reps."""
-    cfg, model = build(policy, preset)
+    cfg, model = build(policy, preset, **parse_variant(variant))
     model = model.to(device).eval()
     if channels_last:
         model.to(memory_format=torch.channels_last)
@@ -117,7 +135,8 @@ def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last:
         sync(device)
         if i >= 3:
             times.append(time.perf_counter() - t0)
-    return {"what": "infer", "policy": policy, "preset": preset, "image_size": list(size), "bf16": bf16,
+    return {"what": "infer", "policy": policy, "preset": preset, "variant": variant, "image_size": list(size),
+            "bf16": bf16,
             "channels_last": channels_last,
             "ms_per_query": 1000 * statistics.median(times), "p95_ms": 1000 * float(np.percentile(times, 95))}
 
@@ -281,10 +300,10 @@ def run_one(args) -> dict:
     channels_last = args.layout == "channels_last" or (args.layout == "auto" and args.one == "infer")
     if args.one == "train":
         return bench_train(args.presets[0], tuple(args.image_size), args.steps, device, bf16, args.batch_size,
-                           channels_last, args.policy)
+                           channels_last, args.policy, args.variants[0])
     if args.one == "infer":
         return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, bf16, channels_last,
-                           args.policy)
+                           args.policy, args.variants[0])
     if args.one == "teleop":
         return bench_teleop(tuple(args.image_size), args.teleop_steps, args.teleop_episodes, args.bus_latency[0])
     if args.one == "robot-loop":
@@ -350,6 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train and infer: the policy kind (VINN's query needs a built index: not here)")
     p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"],
                    help="train and infer: the model presets to measure (default: %(default)s)")
+    p.add_argument("--variants", nargs="+", default=[""], metavar="FIELD=VALUE[,...]",
+                   help="train and infer: config changes to measure, each a variant of every preset, side by side "
+                        "(e.g. dec_layers=4 dec_layers=1; n_cameras=1,shared_backbone=True; default: the presets)")
     p.add_argument("--image-size", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="train and data image size (default 120 160); inference always runs 120x160 and 480x640")
     p.add_argument("--steps", type=int, default=3, help="timed training steps per preset (default: %(default)s)")
@@ -399,16 +421,20 @@ def main(argv: list[str] | None = None) -> int:
     common = ["--device", args.device, "--threads", str(args.threads), "--precision", args.precision, "--policy",
               args.policy,
               "--layout", args.layout, "--allocator", args.allocator]
+    for variant in args.variants:
+        parse_variant(variant)  # a malformed one fails here, before any measurement runs
     if "train" in args.only:
         for preset in args.presets:
-            jobs.append(["--one", "train", "--presets", preset, "--image-size", *map(str, size),
-                         "--steps", str(args.steps)] + (["--batch-size", str(args.batch_size)] if args.batch_size
-                                                        else []))
+            for variant in args.variants:
+                jobs.append(["--one", "train", "--presets", preset, "--variants", variant, "--image-size",
+                             *map(str, size), "--steps", str(args.steps)]
+                            + (["--batch-size", str(args.batch_size)] if args.batch_size else []))
     if "infer" in args.only:
         for preset in args.presets:
-            for hw in ((120, 160), (480, 640)):
-                jobs.append(["--one", "infer", "--presets", preset, "--image-size", *map(str, hw),
-                             "--reps", str(args.reps)])
+            for variant in args.variants:
+                for hw in ((120, 160), (480, 640)):
+                    jobs.append(["--one", "infer", "--presets", preset, "--variants", variant, "--image-size",
+                                 *map(str, hw), "--reps", str(args.reps)])
     if "data" in args.only:
         for w in args.workers:
             jobs.append(["--one", "data", "--workers", str(w), "--batches", str(args.batches)]
@@ -441,12 +467,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             print(json.dumps(r))
         elif r["what"] == "train":
-            print(f"train  {r['policy']} {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} "
+            print(f"train  {r['policy']} {r['preset']:<6} {r['variant'] + ' ' if r['variant'] else ''}"
+                  f"{r['image_size'][0]}x{r['image_size'][1]} "
                   f"batch {r['batch']:<3} "
                   f"{flags(r)}{r['s_per_step']:.3f} s/step  {r['samples_per_s']:.1f} samples/s  "
                   f"peak {r['peak_mb']:.0f} MB  ({r['params_m']:.1f} M params)")
         elif r["what"] == "infer":
-            print(f"infer  {r['policy']} {r['preset']:<6} {r['image_size'][0]}x{r['image_size'][1]} batch 1  "
+            print(f"infer  {r['policy']} {r['preset']:<6} {r['variant'] + ' ' if r['variant'] else ''}"
+                  f"{r['image_size'][0]}x{r['image_size'][1]} batch 1  "
                   f"{flags(r)}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
         elif r["what"] == "teleop":
             frames = ", ".join(f"{n} {f} frames {s} stale {d} dropped" for n, (f, s, d) in r["cameras"].items())
