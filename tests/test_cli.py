@@ -128,22 +128,3 @@ def test_a_config_json_that_fails_to_land_leaves_the_old_one_whole(tmp_path, mon
     assert (tmp_path / "config.json").read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
 
-
-def test_bench_variants_parse_into_config_fields_and_reject_malformed_ones():
-    assert bench.parse_variant("dec_layers=1, shared_backbone=True,backbone_norm=group_norm,lr=3e-4") == {
-        "dec_layers": 1, "shared_backbone": True, "backbone_norm": "group_norm", "lr": 3e-4}
-    assert bench.parse_variant("") == {}  # the preset itself
-    for bad in ("dec_layers", "dec_layers=", "=1", "dec_layers=1,,lr"):
-        with pytest.raises(ValueError, match="--variants: expected FIELD=VALUE"):
-            bench.parse_variant(bad)
-
-
-def test_bench_measures_each_variant_in_its_own_process(capsys):
-    """The variant must reach the child process's model: one decoder layer more is one layer's parameters more."""
-    bench.main(["--only", "train", "--presets", "tiny", "--image-size", "24", "32", "--steps", "1",
-                "--variants", "dec_layers=1", "dec_layers=2", "--json"])
-    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
-    assert [r["variant"] for r in rows] == ["dec_layers=1", "dec_layers=2"]
-    assert rows[1]["params_m"] > rows[0]["params_m"]
-    with pytest.raises(ValueError, match="--variants"):  # before any measurement runs
-        bench.main(["--only", "train", "--presets", "tiny", "--variants", "dec_layers"])

@@ -1,0 +1,28 @@
+"""Tests for bench.py's own plumbing (not its timings, which depend on the machine): the measurements it is
+asked for are the ones it makes."""
+
+import json
+
+import pytest
+
+import bench
+
+
+def test_bench_variants_parse_into_config_fields_and_reject_malformed_ones():
+    assert bench.parse_variant("dec_layers=1, shared_backbone=True,backbone_norm=group_norm,lr=3e-4") == {
+        "dec_layers": 1, "shared_backbone": True, "backbone_norm": "group_norm", "lr": 3e-4}
+    assert bench.parse_variant("") == {}  # the preset itself
+    for bad in ("dec_layers", "dec_layers=", "=1", "dec_layers=1,,lr"):
+        with pytest.raises(ValueError, match="--variants: expected FIELD=VALUE"):
+            bench.parse_variant(bad)
+
+
+def test_bench_measures_each_variant_in_its_own_process(capsys):
+    """The variant must reach the child process's model: one decoder layer more is one layer's parameters more."""
+    bench.main(["--only", "train", "--presets", "tiny", "--image-size", "24", "32", "--steps", "1",
+                "--variants", "dec_layers=1", "dec_layers=2", "--json"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert [r["variant"] for r in rows] == ["dec_layers=1", "dec_layers=2"]
+    assert rows[1]["params_m"] > rows[0]["params_m"]
+    with pytest.raises(ValueError, match="--variants"):  # before any measurement runs
+        bench.main(["--only", "train", "--presets", "tiny", "--variants", "dec_layers"])
