@@ -19,3 +19,10 @@ python results/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/paired_se
     results/open_drawer_cotrain_width32_dec1_qpos_noise_fp32_s0 \
     results/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0 \
     results/open_drawer_cotrain_16k_s0 results/open_drawer_cotrain_drive_push_s0
+# executed other ways (query_every_18/, query_every_9/; each with more_seeds/), the same for seed 1's checkpoint:
+for q in 18 9; do
+  python evaluate.py --ckpt runs/od_w32_d1_20k/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+      --query-every $q --workers 2 --videos 0 --out runs/od_w32_d1_20k/eval_q$q
+  python evaluate.py --ckpt runs/od_w32_d1_20k/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+      --seed 100050 --query-every $q --workers 2 --videos 0 --out runs/od_w32_d1_20k/eval_q${q}_b
+done

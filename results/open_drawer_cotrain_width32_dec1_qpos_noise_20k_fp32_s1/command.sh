@@ -6,3 +6,8 @@ TASK=open_drawer STATIC_TASK=transfer_cube EPISODES=50 STATIC_EPISODES=50 SIZE=1
 # and the same policy on 50 more unseen scene seeds (more_seeds/):
 python evaluate.py --ckpt runs/od_w32_d1_20k_s1/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
     --seed 100050 --workers 2 --out runs/od_w32_d1_20k_s1/eval_b
+# executed with a query every 18 steps (query_every_18/, with more_seeds/):
+python evaluate.py --ckpt runs/od_w32_d1_20k_s1/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+    --query-every 18 --workers 2 --videos 0 --out runs/od_w32_d1_20k_s1/eval_q18
+python evaluate.py --ckpt runs/od_w32_d1_20k_s1/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+    --seed 100050 --query-every 18 --workers 2 --videos 0 --out runs/od_w32_d1_20k_s1/eval_q18_b
