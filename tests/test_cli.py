@@ -127,4 +127,3 @@ def test_a_config_json_that_fails_to_land_leaves_the_old_one_whole(tmp_path, mon
         cli.save_config(dataclasses.replace(cfg, episodes=7), tmp_path)
     assert (tmp_path / "config.json").read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["config.json"]
-
