@@ -554,6 +554,12 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     stats = norm_stats(mobile)  # the mobile task's statistics alone
     train_eps, val_eps = split_episodes(len(mobile), cfg.train_ratio, cfg.seed)
     image_size = tuple(cfg.image_size or mobile_image_size(mobile))
+    if resume:  # the weights (and VINN's index, rebuilt at the end) belong to the cameras and size they saw
+        for what, was, now in (("cameras", list(resume["camera_names"]), list(mobile.cameras)),
+                               ("image size", list(resume["image_size"]), list(image_size))):
+            if was != now:
+                raise CheckpointError(f"{out / 'policy_last.ckpt'}: trained on {what} {was}, but this run's "
+                                      f"are {now}; resume with the same --cameras and --image-size")
 
     model_cls, config_cls, config_from_preset = POLICIES[cfg.policy]
     overrides = {k: v for k, v in (("lr", cfg.lr), ("lr_backbone", cfg.lr_backbone),

@@ -281,20 +281,22 @@ class DiffusionPolicy(nn.Module):
             raise ValueError(f"images must be (B, {self.cfg.n_cameras}, 3, H, W), got {tuple(images.shape)}")
 
     def loss(self, batch: dict) -> dict[str, Tensor]:
-        """MSE between the true and the predicted noise over the non-padded steps, in float32."""
+        """MSE between the true and the predicted noise over the non-padded steps, in float32. In eval mode
+        (validation) it is the EMA weights' loss: those are what acts, so they choose policy_best.ckpt."""
+        net = self.net if self.training else self.ema
         images, actions, is_pad = batch["images"], batch["action"], batch["is_pad"].bool()
         self._check(images)
         B = actions.shape[0]
         if actions.shape[1:] != (self.cfg.chunk_size, self.cfg.action_dim):
             raise ValueError(f"actions must be (B, {self.cfg.chunk_size}, {self.cfg.action_dim}), "
                              f"got {tuple(actions.shape)}")
-        cond = self.net.condition(images, batch["qpos"])
+        cond = net.condition(images, batch["qpos"])
         noise = torch.randn_like(actions)
         t = torch.randint(0, self.cfg.train_steps, (B,), device=actions.device)
         if actions.device not in self._schedule_on:  # float32: MPS has no float64
             self._schedule_on[actions.device] = self.alphas_cumprod.float().to(actions.device)
         noisy = add_noise(actions, noise, t, self._schedule_on[actions.device])
-        eps = self.net.unet(noisy.transpose(1, 2).to(cond.dtype), t, cond).transpose(1, 2).float()
+        eps = net.unet(noisy.transpose(1, 2).to(cond.dtype), t, cond).transpose(1, 2).float()
         valid = ~is_pad[..., None]
         squared = torch.where(valid, (eps - noise.float()) ** 2, 0.0)
         mse = squared.sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1)

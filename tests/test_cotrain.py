@@ -460,3 +460,31 @@ def test_a_checkpoint_for_other_cameras_is_named(data, tmp_path):
     torch.save(ckpt, tmp_path / "cams.ckpt")
     with pytest.raises(CheckpointError, match="cams.ckpt.*2 camera names.*3 cameras"):
         cotrain.load_policy(tmp_path / "cams.ckpt")
+
+
+def test_resuming_on_other_cameras_or_another_kind_is_refused_naming_the_checkpoint(data, tmp_path):
+    """A resumed run must see what its weights were trained on: the same cameras in the same order, the same
+    image size, the same policy kind (VINN rebuilds its index from the resumed run's frames)."""
+    train(tiny_cfg(data, tmp_path, steps=2, val_every=2, cameras=["cam_high", "cam_left_wrist"]))
+    for kw, expected in ((dict(cameras=["cam_high", "cam_right_wrist"]), r"cam_left_wrist.*cam_right_wrist"),
+                         (dict(cameras=["cam_left_wrist", "cam_high"]), "cameras"),
+                         (dict(cameras=["cam_high", "cam_left_wrist"], image_size=(12, 16)), r"image size.*12, 16"),
+                         (dict(cameras=["cam_high", "cam_left_wrist"], policy="diffusion"), "'act' policy, not")):
+        with pytest.raises(CheckpointError, match="policy_last.ckpt.*" + expected):
+            train(tiny_cfg(data, tmp_path, steps=4, val_every=2, resume=True, **kw))
+    train(tiny_cfg(data, tmp_path, steps=4, val_every=2, resume=True, cameras=["cam_high", "cam_left_wrist"]))
+    assert torch.load(tmp_path / "policy_last.ckpt", weights_only=True)["step"] == 4
+
+
+def test_augmentation_draws_once_for_all_cameras_of_a_sample():
+    """The crop, rotation and colour jitter are one draw per sample: two cameras showing the same scene get the
+    same transform (per-camera draws would break the views' agreement), and a new draw gives another."""
+    y, x = np.mgrid[0:24, 0:32]
+    img = np.stack([8 * x, 10 * y, 4 * (x + y)], axis=-1).astype(np.uint8)
+    a, b, c = cotrain.augment_images([img, img, img[::-1].copy()], np.random.default_rng(0))
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a.astype(int) - img).mean() > 2  # it did transform
+    other, _, _ = cotrain.augment_images([img, img, img], np.random.default_rng(1))
+    assert np.abs(other.astype(int) - a).mean() > 2
+    assert c.shape == img.shape and np.abs(c.astype(int) - a).mean() > 2  # another image, transformed alike
+

@@ -82,6 +82,28 @@ def test_the_ema_copies_first_then_follows_with_a_rising_decay_and_is_what_acts(
     torch.testing.assert_close(next(policy.ema.parameters()), 0.9999 * before + 0.0001 * 1.0)
 
 
+def test_validation_judges_the_ema_weights_which_act():
+    """In eval mode the loss is the EMA's (it picks policy_best.ckpt); in training it is the trained net's."""
+    policy = tiny_policy()
+    k = policy.cfg.chunk_size
+    batch = {"images": torch.rand(2, 1, 3, 24, 32), "qpos": torch.randn(2, 14),
+             "action": torch.rand(2, k, 16) * 2 - 1, "is_pad": torch.zeros(2, k, dtype=torch.bool)}
+
+    def loss(train: bool) -> float:
+        policy.train(train)
+        torch.manual_seed(3)  # the same noise and diffusion steps
+        with torch.no_grad():
+            return float(policy.loss(batch)["loss"])
+
+    ema_before, net_before = loss(False), loss(True)
+    assert ema_before == pytest.approx(net_before)  # the EMA starts as a copy
+    with torch.no_grad():
+        for p in policy.net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    assert loss(False) == pytest.approx(ema_before, rel=1e-6)  # the EMA has not moved yet
+    assert loss(True) != pytest.approx(net_before, rel=1e-3)
+
+
 def test_shapes_padding_and_bad_input():
     policy = tiny_policy(n_cameras=2)
     B, k = 3, policy.cfg.chunk_size
