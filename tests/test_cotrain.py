@@ -486,5 +486,5 @@ def test_augmentation_draws_once_for_all_cameras_of_a_sample():
     assert np.abs(a.astype(int) - img).mean() > 2  # it did transform
     other, _, _ = cotrain.augment_images([img, img, img], np.random.default_rng(1))
     assert np.abs(other.astype(int) - a).mean() > 2
-    assert c.shape == img.shape and np.abs(c.astype(int) - a).mean() > 2  # another image, transformed alike
-
+    # another camera's image gets the transform that image alone gets from the same draw
+    np.testing.assert_array_equal(c, cotrain.augment_images([img[::-1].copy()], np.random.default_rng(0))[0])
