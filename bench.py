@@ -7,6 +7,7 @@ runs in a fresh process so that its peak memory is its own.
     python bench.py --only train --presets tiny cpu --image-size 120 160 --steps 5
     python bench.py --only train --presets cpu --variants dec_layers=4 dec_layers=1   # config changes side by side
     python bench.py --only infer --device cuda       # latency per query at 120x160 and 480x640
+    python bench.py --only train infer --policy vinn  # BYOL steps; queries searching an index of 31,500 steps
     python bench.py --only data --data data/mobile_handover --workers 0 2
     python bench.py --only teleop --teleop-steps 500   # the 50 Hz recording loop against an emulated robot
     python bench.py --only robot-loop --policy-latency 0.082 0.577   # evaluate.py --robot with a slow policy
@@ -117,15 +118,23 @@ def bench_train(preset: str, size, steps: int, device, bf16: bool, batch: int | 
 
 @torch.inference_mode()
 def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last: bool = False,
-                policy: str = "act", variant: str = "") -> dict:
-    """Latency of one query at batch 1 (the robot's case; Diffusion: its DDIM steps), median over reps."""
+                policy: str = "act", variant: str = "", index_size: int = 31_500, vinn_k: int = 10) -> dict:
+    """Latency of one query at batch 1 (the robot's case; Diffusion: its DDIM steps; VINN: the encoders and
+    the search of an index of index_size random steps for the vinn_k nearest), median over reps."""
     cfg, model = build(policy, preset, **parse_variant(variant))
     model = model.to(device).eval()
     if channels_last:
         model.to(memory_format=torch.channels_last)
     data = fake_batch(cfg, 1, size, device)
+    if hasattr(model, "set_index"):  # VINN: a query searches an index of every training step
+        g = torch.Generator().manual_seed(1)
+        dim = model.features(data["images"]).shape[1]
+        model.set_index(torch.randn(index_size, dim, generator=g).to(device),
+                        torch.randn(index_size, cfg.state_dim, generator=g).to(device),
+                        torch.randn(index_size, cfg.action_dim, generator=g).to(device), [index_size])
+        model.cfg.k = vinn_k
     if bf16:  # weights cast once, as cotrain.LoadedPolicy does: autocast would cast them again every query
-        model.to(torch.bfloat16)
+        getattr(model, "cast_for_inference", model.to)(torch.bfloat16)
         data = {k: v.to(torch.bfloat16) if v.is_floating_point() else v for k, v in data.items()}
     times = []
     for i in range(reps + 3):
@@ -138,7 +147,8 @@ def bench_infer(preset: str, size, reps: int, device, bf16: bool, channels_last:
     return {"what": "infer", "policy": policy, "preset": preset, "variant": variant, "image_size": list(size),
             "bf16": bf16,
             "channels_last": channels_last,
-            "ms_per_query": 1000 * statistics.median(times), "p95_ms": 1000 * float(np.percentile(times, 95))}
+            "ms_per_query": 1000 * statistics.median(times), "p95_ms": 1000 * float(np.percentile(times, 95)),
+            **({"index_size": model.cfg.index_size, "k": model.cfg.k} if hasattr(model, "set_index") else {})}
 
 
 def synthetic_episodes(folder: Path, n: int = 4, T: int = 200, size=(120, 160), base: bool = True) -> Path:
@@ -303,7 +313,7 @@ def run_one(args) -> dict:
                            channels_last, args.policy, args.variants[0])
     if args.one == "infer":
         return bench_infer(args.presets[0], tuple(args.image_size), args.reps, device, bf16, channels_last,
-                           args.policy, args.variants[0])
+                           args.policy, args.variants[0], args.index_size)
     if args.one == "teleop":
         return bench_teleop(tuple(args.image_size), args.teleop_steps, args.teleop_episodes, args.bus_latency[0])
     if args.one == "robot-loop":
@@ -365,8 +375,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", choices=MODES, nargs="*", default=KINDS,
                    help="what to measure (reference: the paper's shapes beside the reference code's figures; "
                         "default: all but reference)")
-    p.add_argument("--policy", default="act", choices=["act", "diffusion"],
-                   help="train and infer: the policy kind (VINN's query needs a built index: not here)")
+    p.add_argument("--policy", default="act", choices=list(POLICIES),
+                   help="train and infer: the policy kind (VINN trains its BYOL encoders; default: %(default)s)")
+    p.add_argument("--index-size", type=int, default=31_500,
+                   help="infer, VINN: steps in the retrieval index a query searches (default: %(default)s, "
+                        "open_drawer's 45 training episodes of 700 steps)")
     p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"],
                    help="train and infer: the model presets to measure (default: %(default)s)")
     p.add_argument("--variants", nargs="+", default=[""], metavar="FIELD=VALUE[,...]",
@@ -420,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     size = args.image_size or [120, 160]
     common = ["--device", args.device, "--threads", str(args.threads), "--precision", args.precision, "--policy",
               args.policy,
-              "--layout", args.layout, "--allocator", args.allocator]
+              "--layout", args.layout, "--allocator", args.allocator, "--index-size", str(args.index_size)]
     for variant in args.variants:
         parse_variant(variant)  # a malformed one fails here, before any measurement runs
     if "train" in args.only:
@@ -475,7 +488,8 @@ def main(argv: list[str] | None = None) -> int:
         elif r["what"] == "infer":
             print(f"infer  {r['policy']} {r['preset']:<6} {r['variant'] + ' ' if r['variant'] else ''}"
                   f"{r['image_size'][0]}x{r['image_size'][1]} batch 1  "
-                  f"{flags(r)}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})")
+                  f"{flags(r)}{r['ms_per_query']:.1f} ms/query (p95 {r['p95_ms']:.1f})"
+                  + (f", index of {r['index_size']} steps, k {r['k']}" if "index_size" in r else ""))
         elif r["what"] == "teleop":
             frames = ", ".join(f"{n} {f} frames {s} stale {d} dropped" for n, (f, s, d) in r["cameras"].items())
             print(f"teleop {r['image_size'][0]}x{r['image_size'][1]} cameras, bus latency {1e3 * r['latency']:g} ms, "

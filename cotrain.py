@@ -11,9 +11,9 @@ the mobile data lacks (static ALOHA's cam_low) are dropped; validation uses held
     python cotrain.py ... --resume                  # continue runs/NAME/policy_last.ckpt
     torchrun --nproc_per_node 2 cotrain.py ...      # data-parallel (gloo on CPU, nccl on GPU)
 
-Training counts steps, not epochs. The checkpoint holds the policy kind, its config, the weights, the
-normalization stats and the camera names (and, for --resume, the optimizer, the step and the RNG), as plain
-tensors and containers that `torch.load(weights_only=True)` reads.
+Training counts steps (--epochs converts passes over the data into steps). The checkpoint holds the policy
+kind, its config, the weights, the normalization stats and the camera names (and, for --resume, the
+optimizer, the step and the RNG), as plain tensors and containers that `torch.load(weights_only=True)` reads.
 """
 
 from __future__ import annotations
@@ -61,6 +61,9 @@ class TrainConfig:
     policy: str = "act"             # policy kind
     preset: str = "cpu"             # model preset: paper, cpu or tiny
     steps: int = 2000               # optimizer steps (after pretraining)
+    epochs: float = 0.0             # if > 0: replaces --steps with this many passes over the training samples (the
+                                    # mobile training steps, plus the static data's when it is drawn from after
+                                    # pretraining); the paper trains VINN's BYOL for 100
     batch_size: int | None = None   # samples per step and process (default: the preset's)
     lr: float | None = None         # learning rate (default: the preset's)
     lr_backbone: float | None = None  # backbone learning rate (default: the preset's)
@@ -546,6 +549,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError(f"--lr-schedule must be constant or cosine, got {cfg.lr_schedule!r}")
     if not 0.0 <= cfg.static_prob <= 1.0:
         raise ValueError(f"--static-prob must be within [0, 1], got {cfg.static_prob}")
+    if cfg.epochs < 0:
+        raise ValueError(f"--epochs must be 0 (use --steps) or positive, got {cfg.epochs}")
 
     bf16 = use_bf16(cfg.precision, device)
     resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
@@ -604,9 +609,14 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(net)
 
-    total = cfg.pretrain_steps + cfg.steps
     B = model_cfg.batch_size
     per_step = B * world
+    if cfg.epochs:
+        drawn = Pool(mobile, train_eps).steps
+        if static is not None and cfg.static_prob > 0 and not cfg.pretrain_steps:
+            drawn += int(static.lengths.sum())
+        cfg = dataclasses.replace(cfg, steps=steps_for_epochs(cfg.epochs, drawn, per_step))
+    total = cfg.pretrain_steps + cfg.steps
 
     if cfg.pretrain_steps and static is None:
         raise ValueError("--pretrain-steps needs --static data")
@@ -750,6 +760,11 @@ def build_retrieval(model: torch.nn.Module, mobile: EpisodeSet, train_eps: np.nd
           f"k = 1: {errors[1]:.4f})", file=sys.stderr)
     model.train()
     return model.cfg
+
+
+def steps_for_epochs(epochs: float, samples: int, per_step: int) -> int:
+    """Optimizer steps for `epochs` passes over `samples` at `per_step` samples a step (at least one)."""
+    return max(1, math.ceil(epochs * samples / per_step))
 
 
 def lr_factor(cfg: TrainConfig, step: int, total: int) -> float:

@@ -26,3 +26,14 @@ def test_bench_measures_each_variant_in_its_own_process(capsys):
     assert rows[1]["params_m"] > rows[0]["params_m"]
     with pytest.raises(ValueError, match="--variants"):  # before any measurement runs
         bench.main(["--only", "train", "--presets", "tiny", "--variants", "dec_layers"])
+
+
+def test_bench_times_a_vinn_query_against_an_index_of_the_size_asked(capsys):
+    """A VINN query is its encoders plus the search of the whole index, so the index must be built, at the size
+    --index-size names, in the child process that measures it."""
+    bench.main(["--only", "infer", "--policy", "vinn", "--presets", "tiny", "--reps", "1", "--index-size", "50",
+                "--precision", "fp32", "--json"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert [(r["policy"], r["image_size"], r["index_size"]) for r in rows] == [
+        ("vinn", [120, 160], 50), ("vinn", [480, 640], 50)]
+    assert all(r["ms_per_query"] > 0 and r["k"] == 10 for r in rows)

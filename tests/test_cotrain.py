@@ -202,6 +202,20 @@ def test_pretrain_steps_use_static_then_mobile(data, tmp_path):
     assert [r["static_frac"] for r in rows] == [1.0] * 3 + [0.0] * 3
 
 
+def test_epochs_set_the_steps_from_the_samples_drawn_from(data, tmp_path):
+    """3 training episodes of 30 mobile steps, 3 of 40 static ones, 16 samples a step."""
+    def steps_run(out, **kw) -> tuple[int, int]:
+        train(tiny_cfg(data, tmp_path / out, epochs=0.5, batch_size=16, train_ratio=0.75, val_every=100, **kw))
+        rows = (tmp_path / out / "log.jsonl").read_text().splitlines()
+        return len(rows), json.loads((tmp_path / out / "config.json").read_text())["steps"]
+
+    assert steps_run("cotrained", static_prob=0.5) == (7, 7)  # ceil(0.5 (90 + 120) / 16)
+    assert steps_run("mobile_only", static_prob=0.0) == (3, 3)  # ceil(0.5 90 / 16): static data not drawn from
+    assert steps_run("pretrained", pretrain_steps=2) == (5, 3)  # after pretraining, mobile only
+    with pytest.raises(ValueError, match="--epochs"):
+        train(tiny_cfg(data, tmp_path / "bad", epochs=-1))
+
+
 def test_bad_input_names_the_file(data, tmp_path):
     with pytest.raises(EpisodeError, match="missing"):
         train(tiny_cfg(data, tmp_path / "a", mobile=[str(tmp_path / "missing")]))

@@ -1,5 +1,5 @@
 """Diffusion Policy: the noise schedule, DDPM's forward process and DDIM's update on hand-computed numbers, the
-EMA of the weights, the U-Net's shapes, and a tiny model that learns two demonstrations' chunks."""
+EMA of the weights, the U-Net's shapes, and a tiny model that overfits two short episodes."""
 
 import numpy as np
 import pytest
@@ -137,18 +137,20 @@ def test_shapes_padding_and_bad_input():
     assert make_config("paper").chunk_size == 64 and make_config("paper").inference_steps == 10
 
 
-def test_a_tiny_policy_learns_towards_two_demonstrations_chunks():
-    """Two observations, each with its own chunk. Training lowers the noise-prediction loss, and DDIM from
-    fresh noise lands nearer the chunks than it did untrained. The U-Net is widened to 64/128 channels: the
-    `tiny` one's 16 channels learn too slowly for a check in 400 steps (its first resolution's features reach
-    the output only through the halved one, as in the reference's U-Net)."""
+def test_a_tiny_policy_overfits_two_short_episodes():
+    """Two episodes of four steps, each step with its own textured frame, its qpos (where the arms are) and its
+    next chunk of the episode's actions. Training lowers the noise-prediction loss, and DDIM from fresh noise
+    lands nearer every step's chunk than it did untrained. The U-Net is widened to 64/128 channels: the `tiny`
+    one's 16 channels learn too slowly for a check in 400 steps (its first resolution's features reach the
+    output only through the halved one, as in the reference's U-Net)."""
     policy = tiny_policy(down_dims=(64, 128), n_groups=8)
-    k = policy.cfg.chunk_size
-    t = torch.linspace(0, 1, k)[:, None]
-    chunks = torch.stack([0.8 * torch.sin(3 * t + torch.arange(16) * 0.2),
-                          -0.6 * torch.cos(2 * t + torch.arange(16) * 0.3)])  # (2, k, 16) in [-1, 1]
-    images = torch.stack([torch.full((1, 3, 24, 32), 0.1), torch.full((1, 3, 24, 32), 0.9)])
-    qpos = torch.stack([torch.zeros(14), torch.ones(14)])
+    k, T = policy.cfg.chunk_size, 4
+    s = 0.15 * torch.arange(T + k)[:, None]
+    actions = torch.stack([0.8 * torch.sin(s + torch.arange(16) * 0.2),
+                           -0.6 * torch.cos(2 * s + torch.arange(16) * 0.3)])  # (2 episodes, T + k, 16) in [-1, 1]
+    chunks = torch.stack([actions[e, t:t + k] for e in range(2) for t in range(T)])  # (8, k, 16)
+    qpos = torch.stack([actions[e, t, :14] for e in range(2) for t in range(T)])
+    images = torch.rand(2 * T, 1, 3, 24, 32, generator=torch.Generator().manual_seed(0))
 
     def error() -> float:
         torch.manual_seed(2)
@@ -156,8 +158,8 @@ def test_a_tiny_policy_learns_towards_two_demonstrations_chunks():
 
     untrained = error()
     optimizer = torch.optim.AdamW(policy.param_groups())
-    batch = {"images": images.repeat(8, 1, 1, 1, 1), "qpos": qpos.repeat(8, 1), "action": chunks.repeat(8, 1, 1),
-             "is_pad": torch.zeros(16, k, dtype=torch.bool)}
+    batch = {"images": images.repeat(2, 1, 1, 1, 1), "qpos": qpos.repeat(2, 1), "action": chunks.repeat(2, 1, 1),
+             "is_pad": torch.zeros(4 * T, k, dtype=torch.bool)}
     losses = []
     for _ in range(400):
         loss = policy.loss(batch)["loss"]
