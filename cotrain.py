@@ -612,7 +612,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     B = model_cfg.batch_size
     per_step = B * world
     if cfg.epochs:
-        drawn = Pool(mobile, train_eps).steps
+        drawn = int(mobile.lengths[train_eps].sum())
         if static is not None and cfg.static_prob > 0 and not cfg.pretrain_steps:
             drawn += int(static.lengths.sum())
         cfg = dataclasses.replace(cfg, steps=steps_for_epochs(cfg.epochs, drawn, per_step))
