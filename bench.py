@@ -11,6 +11,7 @@ runs in a fresh process so that its peak memory is its own.
     python bench.py --only data --data data/mobile_handover --workers 0 2
     python bench.py --only teleop --teleop-steps 500   # the 50 Hz recording loop against an emulated robot
     python bench.py --only robot-loop --policy-latency 0.082 0.577   # evaluate.py --robot with a slow policy
+    python bench.py --only sim           # a sim control step with three cameras, per task; each camera's render
     python bench.py --only lerobot       # LeRobotDataset export and import per 1000 frames, size on disk
     python bench.py --only reference     # the paper's shapes beside the reference code's figures (issue 10)
     python bench.py --only reference --precision fp32 --allocator default --layout contiguous   # one change off
@@ -187,6 +188,40 @@ def bench_data(folder: str | None, workers: int, batches: int, batch: int, size)
             "samples_per_s": batches * batch / s}
 
 
+def bench_sim(task: str, size, steps: int) -> dict:
+    """Milliseconds per control step of the sim with every camera rendered each step (as when recording a
+    demonstration), against the same steps without cameras, and each camera's render alone. The actions are
+    the scripted expert's, computed once beforehand, so neither figure includes the expert."""
+    from sim_env import SimEnv
+
+    def run(env, actions) -> float:
+        env.reset(seed=0)
+        t0 = time.perf_counter()
+        for a in actions:
+            env.step(a)
+        return 1e3 * (time.perf_counter() - t0) / len(actions)
+
+    bare = SimEnv(task, image_size=size, cameras=())
+    bare.reset(seed=0)
+    actions = []
+    for _ in range(min(steps, bare.episode_len)):
+        actions.append(bare.expert())
+        bare.step(actions[-1])
+    physics_ms = min(run(bare, actions) for _ in range(2))
+    bare.close()
+    env = SimEnv(task, image_size=size)
+    step_ms = min(run(env, actions) for _ in range(2))
+    render_ms = {}
+    for cam in env.camera_names:  # in the state the episode ended in
+        t0 = time.perf_counter()
+        for _ in range(20):
+            env.render(cam)
+        render_ms[cam] = 1e3 * (time.perf_counter() - t0) / 20
+    env.close()
+    return {"what": "sim", "task": task, "image_size": list(size), "steps": len(actions), "step_ms": step_ms,
+            "physics_ms": physics_ms, "render_ms": render_ms}
+
+
 def bench_lerobot(folder: str | None, size, codec: str) -> dict:
     """Seconds per 1000 frames of LeRobotDataset export and import, and the bytes on disk beside the HDF5
     source (synthetic: 2 episodes of 500 steps, 3 cameras at `size`, textured frames that compress badly)."""
@@ -320,6 +355,8 @@ def run_one(args) -> dict:
         return bench_robot_loop(args.policy_latency[0], args.loop_steps, args.background)
     if args.one == "lerobot":
         return bench_lerobot(args.data, args.image_size, args.codec)
+    if args.one == "sim":
+        return bench_sim(args.task, tuple(args.image_size), args.sim_steps)
     return bench_data(args.data, args.workers[0], args.batches, args.batch_size or 8,
                       tuple(args.image_size) if args.image_size else None)
 
@@ -352,7 +389,7 @@ def reference_table(results: list[dict | None]) -> str:
     return "\n".join(lines)
 
 
-KINDS = ["train", "infer", "data", "teleop", "robot-loop", "lerobot"]
+KINDS = ["train", "infer", "data", "teleop", "robot-loop", "lerobot", "sim"]
 MODES = [*KINDS, "reference"]
 
 
@@ -414,6 +451,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: %(default)s)")
     p.add_argument("--codec", default="h264", choices=["h264", "av1"],
                    help="lerobot: the exported videos' codec (default: %(default)s)")
+    p.add_argument("--tasks", nargs="+", default=["transfer_cube", "open_drawer"],
+                   help="sim: the tasks whose control step is timed (default: %(default)s)")
+    p.add_argument("--sim-steps", type=int, default=300, help="sim: control steps timed per task (default: "
+                                                              "%(default)s)")
+    p.add_argument("--task", help=argparse.SUPPRESS)  # a child process
     p.add_argument("--json", action="store_true", help="print one JSON object per measurement")
     p.add_argument("--policy-latency", type=float, nargs="+", default=[0.082, 0.577], metavar="S",
                    help="robot-loop: seconds a policy query takes (default: the cpu preset at 120x160 and 480x640)")
@@ -465,6 +507,10 @@ def main(argv: list[str] | None = None) -> int:
         for hw in ((120, 160), (480, 640)) if not args.data else ((0, 0),):
             jobs.append(["--one", "lerobot", "--image-size", *map(str, hw), "--codec", args.codec]
                         + (["--data", args.data] if args.data else []))
+    if "sim" in args.only:
+        for task in args.tasks:
+            jobs.append(["--one", "sim", "--task", task, "--image-size", *map(str, size), "--sim-steps",
+                         str(args.sim_steps)])
     if "reference" in args.only:
         results = [child(job, [*common, "--policy", "act"]) for job in reference_jobs(args)]  # the reference is ACT
         for r in results:
@@ -510,6 +556,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['export_s_per_1000']:.1f} s / 1000 frames, import {r['import_s_per_1000']:.1f} s; on disk "
                   f"HDF5 {r['hdf5_mb']:.1f} MB, LeRobot {r['lerobot_mb']:.1f} MB, "
                   f"re-imported {r['reimported_mb']:.1f} MB")
+        elif r["what"] == "sim":
+            cams = ", ".join(f"{c} {ms:.1f}" for c, ms in r["render_ms"].items())
+            print(f"sim    {r['task']} {r['image_size'][0]}x{r['image_size'][1]}, {r['steps']} expert steps: "
+                  f"{r['step_ms']:.1f} ms/step with every camera rendered, {r['physics_ms']:.1f} without; "
+                  f"one render (ms): {cams}")
         else:
             print(f"data   workers {r['workers']}  batch {r['batch']}  {r['samples_per_s']:.0f} samples/s")
         sys.stdout.flush()

@@ -374,9 +374,11 @@ class Episode:
             self._fail("observations/images", "is missing or holds no cameras")
         self._file_cameras = list(group)  # order of the image group: the row order of compress_len
         expected = f"({T}, P) uint8 JPEG bytes" if self.compressed else f"({T}, H, W, 3) uint8"
+        # the datasets are kept: looking one up by its path costs 25 times the read of a frame
+        self._image_datasets: dict[str, h5py.Dataset] = {}
         for cam in self._file_cameras:
             key = f"observations/images/{cam}"
-            ds = self._dataset(key)
+            ds = self._image_datasets[cam] = self._dataset(key)
             rank_ok = ds.ndim == 2 if self.compressed else ds.ndim == 4 and ds.shape[3] == 3
             if not rank_ok or ds.shape[0] != T or ds.dtype != np.uint8:
                 self._fail(key, f"has shape {ds.shape} dtype {ds.dtype}, expected {expected} "
@@ -446,7 +448,7 @@ class Episode:
             raise IndexError(f"{self.path}: t={t} is out of range for an episode of {len(self)} steps")
         key = f"observations/images/{cam}"
         try:
-            data = self._file[key][t]
+            data = self._image_datasets[cam][t]
         except (OSError, ValueError, TypeError) as e:
             raise EpisodeError(f"{self.path}: cannot read /{key} at t={t} ({_reason(e)})") from None
         if not self.compressed:

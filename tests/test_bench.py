@@ -6,6 +6,7 @@ import json
 import pytest
 
 import bench
+from episodes import CAMERA_NAMES
 
 
 def test_bench_variants_parse_into_config_fields_and_reject_malformed_ones():
@@ -37,3 +38,14 @@ def test_bench_times_a_vinn_query_against_an_index_of_the_size_asked(capsys):
     assert [(r["policy"], r["image_size"], r["index_size"]) for r in rows] == [
         ("vinn", [120, 160], 50), ("vinn", [480, 640], 50)]
     assert all(r["ms_per_query"] > 0 and r["k"] == 10 for r in rows)
+
+
+def test_bench_times_the_sim_step_of_each_task_asked_at_the_size_asked(capsys):
+    """Each task's step is timed in its own child process, from that task's expert, with every camera."""
+    bench.main(["--only", "sim", "--tasks", "transfer_cube", "open_drawer", "--image-size", "24", "32",
+                "--sim-steps", "3", "--json"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines() if line.startswith("{")]
+    assert [(r["task"], r["image_size"], r["steps"]) for r in rows] == [
+        ("transfer_cube", [24, 32], 3), ("open_drawer", [24, 32], 3)]
+    assert all(list(r["render_ms"]) == list(CAMERA_NAMES) for r in rows)
+    assert all(r["step_ms"] > 0 and r["physics_ms"] > 0 for r in rows)

@@ -86,6 +86,21 @@ def test_round_trip(tmp_path, compress):
     assert check_episode(path) == []
 
 
+@pytest.mark.parametrize("compress", [False, True])
+def test_reading_a_frame_does_not_look_its_camera_up_by_path(tmp_path, monkeypatch, compress):
+    """A training sample reads three frames; finding a dataset by its path in the file costs 25 times the read
+    of a frame, so the datasets found when the file is opened are the ones every read uses."""
+    steps = make_steps()
+    with Episode(write(tmp_path, steps, compress=compress)) as ep:
+        def by_path(self, name):
+            raise AssertionError(f"looked up {name!r} by path")
+        monkeypatch.setattr(h5py.Group, "__getitem__", by_path)
+        monkeypatch.setattr(h5py.Group, "get", by_path)
+        img = ep.image("cam_left_wrist", 5)
+        monkeypatch.undo()
+        assert np.abs(img.astype(int) - steps[5][0]["images"]["cam_left_wrist"]).mean() < (6 if compress else 1e-9)
+
+
 def test_png_frames_are_lossless_where_jpeg_loses_a_small_object(tmp_path):
     """A 3x3 red square on black, as a small cube looks at 60x80: JPEG at ALOHA's quality 50 subsamples colour
     and turns it dark; PNG gives back every pixel, and the reference reader's cv2.imdecode reads it as well."""
