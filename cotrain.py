@@ -40,7 +40,7 @@ from tqdm import tqdm
 
 import cli
 from act import ACT, BACKBONE_NORMS, ACTConfig, make_config
-from diffusion import DiffusionConfig, DiffusionPolicy
+from diffusion import PREDICTIONS, DiffusionConfig, DiffusionPolicy
 from diffusion import make_config as make_diffusion_config
 from episodes import Episode, EpisodeError, find_episodes
 from vinn import VINN, VINNConfig, chunk_targets
@@ -75,6 +75,8 @@ class TrainConfig:
                                        # need it); a narrower one is faster on a CPU (default: the preset's)
     dec_layers: int | None = None   # ACT's decoder layers (default: the preset's); the reference code's action head
                                     # reads the first of its 7, so 1 is the depth that code trains
+    prediction: str | None = None   # what Diffusion Policy's U-Net predicts: epsilon (the noise, as the paper) or
+                                    # sample (the clean chunk) (default: the preset's)
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
     cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
     augment: bool | None = None     # random 95% crop, rotation within 5 degrees and colour jitter, shared by all
@@ -569,7 +571,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     model_cls, config_cls, config_from_preset = POLICIES[cfg.policy]
     overrides = {k: v for k, v in (("lr", cfg.lr), ("lr_backbone", cfg.lr_backbone),
                                    ("batch_size", cfg.batch_size), ("backbone_norm", cfg.backbone_norm),
-                                   ("backbone_width", cfg.backbone_width), ("dec_layers", cfg.dec_layers))
+                                   ("backbone_width", cfg.backbone_width), ("dec_layers", cfg.dec_layers),
+                                   ("prediction", cfg.prediction))
                  if v is not None}
     if cfg.shared_backbone:
         overrides["shared_backbone"] = True
@@ -805,6 +808,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("backbone_norm", choices=BACKBONE_NORMS)
     add("backbone_width", metavar="CHANNELS")
     add("dec_layers", metavar="N")
+    add("prediction", choices=list(PREDICTIONS))
     add("image_size", metavar=("H", "W"))
     add("cameras", metavar="CAM")
     add("augment")

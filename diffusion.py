@@ -11,6 +11,8 @@ max) by repeated denoising.
         block modulated by FiLM (a scale and a bias per channel) from [diffusion step embedding, condition]
     training (DDPM, train_steps = 50): t ~ U{0..T-1}, eps ~ N(0, I),
         x_t = sqrt(abar_t) a + sqrt(1 - abar_t) eps;  loss = MSE(eps_hat(x_t, t), eps) over non-padded steps
+        (prediction "sample": the U-Net predicts the clean chunk a instead, loss = MSE(a_hat, a), and
+        eps_hat = (x_t - sqrt(abar_t) a_hat) / sqrt(1 - abar_t) where DDIM needs it)
     inference (DDIM, inference_steps = 10, deterministic): x ~ N(0, I); for t = 45, 40, ..., 0:
         x0 = clip((x - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t), -1, 1)
         x = sqrt(abar_prev) x0 + sqrt(1 - abar_prev) eps_hat
@@ -31,6 +33,8 @@ from torch import Tensor, nn
 
 from act import RESNET18_WIDTH, ResNet18, check_backbone_width, from_preset, sinusoid
 
+PREDICTIONS = ("epsilon", "sample")
+
 
 @dataclass
 class DiffusionConfig:
@@ -49,6 +53,8 @@ class DiffusionConfig:
     n_groups: int = 8  # group norm groups in the U-Net
     step_embed_dim: int = 256  # diffusion step embedding size
     train_steps: int = 50  # DDPM noise levels in training
+    prediction: str = "epsilon"  # what the U-Net predicts: epsilon (the noise, as the paper) or sample (the clean
+                                 # chunk, which at high noise is plain regression on the observation)
     inference_steps: int = 10  # DDIM steps at inference
     ema_power: float = 0.75  # EMA decay 1 - (1 + n)^-power after n updates
     ema_max_decay: float = 0.9999  # the EMA decay's ceiling
@@ -65,6 +71,8 @@ class DiffusionConfig:
                              f"{len(self.down_dims) - 1} times)")
         if any(d % self.n_groups for d in self.down_dims):
             raise ValueError(f"every down_dims entry must be divisible by n_groups {self.n_groups}: {self.down_dims}")
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
         if not 1 <= self.inference_steps <= self.train_steps:
             raise ValueError(f"inference_steps must be within 1..train_steps ({self.train_steps}), "
                              f"got {self.inference_steps}")
@@ -119,6 +127,12 @@ def ddim_timesteps(train_steps: int, inference_steps: int) -> list[int]:
     """The noise levels DDIM visits, highest first: 45, 40, ..., 0 for 50 and 10."""
     stride = train_steps // inference_steps
     return [i * stride for i in range(inference_steps)][::-1]
+
+
+def eps_from_sample(x: Tensor, x0: Tensor, t: int, alphas_cumprod: Tensor) -> Tensor:
+    """The noise that a predicted clean chunk x0 implies at level t (the forward process solved for it)."""
+    abar = float(alphas_cumprod[t])
+    return (x - math.sqrt(abar) * x0) / math.sqrt(1 - abar)
 
 
 def ddim_step(x: Tensor, eps: Tensor, t: int, t_prev: int, alphas_cumprod: Tensor) -> Tensor:
@@ -281,8 +295,9 @@ class DiffusionPolicy(nn.Module):
             raise ValueError(f"images must be (B, {self.cfg.n_cameras}, 3, H, W), got {tuple(images.shape)}")
 
     def loss(self, batch: dict) -> dict[str, Tensor]:
-        """MSE between the true and the predicted noise over the non-padded steps, in float32. In eval mode
-        (validation) it is the EMA weights' loss: those are what acts, so they choose policy_best.ckpt."""
+        """MSE between the true and the predicted noise (or clean chunk) over the non-padded steps, in float32.
+        In eval mode (validation) it is the EMA weights' loss: those are what acts, so they choose
+        policy_best.ckpt."""
         net = self.net if self.training else self.ema
         images, actions, is_pad = batch["images"], batch["action"], batch["is_pad"].bool()
         self._check(images)
@@ -296,9 +311,10 @@ class DiffusionPolicy(nn.Module):
         if actions.device not in self._schedule_on:  # float32: MPS has no float64
             self._schedule_on[actions.device] = self.alphas_cumprod.float().to(actions.device)
         noisy = add_noise(actions, noise, t, self._schedule_on[actions.device])
-        eps = net.unet(noisy.transpose(1, 2).to(cond.dtype), t, cond).transpose(1, 2).float()
+        out = net.unet(noisy.transpose(1, 2).to(cond.dtype), t, cond).transpose(1, 2).float()
+        target = noise if self.cfg.prediction == "epsilon" else actions
         valid = ~is_pad[..., None]
-        squared = torch.where(valid, (eps - noise.float()) ** 2, 0.0)
+        squared = torch.where(valid, (out - target.float()) ** 2, 0.0)
         mse = squared.sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1)
         return {"loss": mse, "mse": mse}
 
@@ -328,8 +344,9 @@ class DiffusionPolicy(nn.Module):
         stride = cfg.train_steps // cfg.inference_steps
         acp = self.alphas_cumprod
         for t in steps:
-            eps = self.ema.unet(x, torch.full((x.shape[0],), t, device=x.device), cond)
-            x = ddim_step(x.float(), eps.float(), t, t - stride, acp).to(cond.dtype)
+            out = self.ema.unet(x, torch.full((x.shape[0],), t, device=x.device), cond).float()
+            eps = out if cfg.prediction == "epsilon" else eps_from_sample(x.float(), out, t, acp)
+            x = ddim_step(x.float(), eps, t, t - stride, acp).to(cond.dtype)
         return x.transpose(1, 2).float()
 
     def param_groups(self) -> list[dict]:

@@ -407,6 +407,20 @@ def test_bf16_inference_gives_the_fp32_actions_within_a_tolerance(data, tmp_path
         assert error.max() < 0.05, error.max(axis=0)
 
 
+def test_the_prediction_flag_reaches_diffusion_and_act_refuses_it(data, tmp_path):
+    """--prediction must change the model that trains (its checkpoint's config), not only the run's log; a
+    policy without the field says which field it lacks."""
+    args = ["--mobile", data["mobile"], "--preset", "tiny", "--steps", "2", "--val-every", "2", "--workers", "0",
+            "--device", "cpu", "--out", str(tmp_path / "d"), "--policy", "diffusion", "--prediction", "sample"]
+    train(cotrain.parse_args(args))
+    ckpt = torch.load(tmp_path / "d" / "policy_last.ckpt", weights_only=True)
+    assert ckpt["config"]["prediction"] == "sample" and ckpt["train_config"]["prediction"] == "sample"
+    assert cotrain.load_policy(tmp_path / "d" / "policy_last.ckpt").model.cfg.prediction == "sample"
+    act = cotrain.parse_args(args[:-4] + ["--out", str(tmp_path / "a"), "--prediction", "sample"])
+    with pytest.raises(ValueError, match="unknown ACTConfig field.*prediction"):
+        train(act)
+
+
 def test_diffusion_trains_through_the_same_pipeline_and_acts_in_real_units(data, tmp_path):
     train(tiny_cfg(data, tmp_path, policy="diffusion", steps=4, val_every=2))
     ckpt = torch.load(tmp_path / "policy_last.ckpt", weights_only=True)

@@ -5,7 +5,15 @@ import numpy as np
 import pytest
 import torch
 
-from diffusion import DiffusionPolicy, add_noise, ddim_step, ddim_timesteps, make_config, squared_cosine_alphas_cumprod
+from diffusion import (
+    DiffusionPolicy,
+    add_noise,
+    ddim_step,
+    ddim_timesteps,
+    eps_from_sample,
+    make_config,
+    squared_cosine_alphas_cumprod,
+)
 
 
 def test_the_squared_cosine_schedule_on_two_levels():
@@ -39,6 +47,58 @@ def test_ddim_steps_are_deterministic_and_clip_the_clean_estimate():
     assert float(ddim_step(x, eps, 1, -1, acp)) == pytest.approx(-0.125, abs=1e-6)
     # an estimate outside the actions' range [-1, 1] is clipped: x0 = 2 / 0.8 = 2.5 -> 1
     assert float(ddim_step(torch.tensor([2.0]), torch.tensor([0.0]), 1, -1, acp)) == 1.0
+
+
+def test_a_predicted_clean_chunk_implies_the_noise_of_the_forward_process():
+    acp = torch.tensor([0.64, 0.36], dtype=torch.float64)
+    # level 1: x = 0.6 * 0.5 + 0.8 * -1 = -0.5; the noise that x0 0.5 implies is (-0.5 - 0.6 * 0.5) / 0.8 = -1
+    assert float(eps_from_sample(torch.tensor([-0.5]), torch.tensor([0.5]), 1, acp)) == pytest.approx(-1.0)
+    x0, noise = torch.rand(3, 16, 8) * 2 - 1, torch.randn(3, 16, 8)
+    for t in (0, 1):
+        x = add_noise(x0, noise, torch.full((3,), t), acp)
+        torch.testing.assert_close(eps_from_sample(x, x0, t, acp), noise, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("prediction", ["epsilon", "sample"])
+def test_each_prediction_trains_on_its_target_and_denoises_with_it(prediction, monkeypatch):
+    """A U-Net that returns exactly what its prediction names (the noise drawn, or the clean chunk) has zero
+    loss, and one that returns what the other names does not; from any start, DDIM driven by a U-Net that knows
+    the clean chunk ends on it."""
+    policy = tiny_policy(prediction=prediction)
+    k = policy.cfg.chunk_size
+    target = torch.linspace(-0.9, 0.9, 2 * k * 16).reshape(2, k, 16)
+    images, qpos = torch.rand(2, 1, 3, 24, 32), torch.zeros(2, 14)
+    drawn = {}
+    real_randn_like = torch.randn_like
+
+    def randn_like(x, **kw):
+        drawn["noise"] = real_randn_like(x, **kw)
+        return drawn["noise"]
+
+    acp = policy.alphas_cumprod.float()
+
+    def oracle(names):
+        def unet(x, t, cond):  # (B, 16, k) in and out, as the U-Net
+            x0 = target.transpose(1, 2)
+            if names == "sample":
+                return x0
+            if "noise" in drawn:  # training: the noise the loss drew
+                return drawn.pop("noise").transpose(1, 2)
+            abar = acp[t].view(-1, 1, 1)  # inference: the noise that x at level t implies
+            return (x - abar.sqrt() * x0) / (1 - abar).sqrt()
+        return unet
+
+    monkeypatch.setattr(torch, "randn_like", randn_like)
+    batch = {"images": images, "qpos": qpos, "action": target, "is_pad": torch.zeros(2, k, dtype=torch.bool)}
+    other = "sample" if prediction == "epsilon" else "epsilon"
+    for net in (policy.net, policy.ema):
+        monkeypatch.setattr(net.unet, "forward", oracle(prediction))
+    assert float(policy.loss(batch)["loss"]) == pytest.approx(0.0, abs=1e-10)
+    torch.testing.assert_close(policy.predict(images, qpos, noise=torch.randn(2, k, 16)), target, atol=1e-4, rtol=0)
+    monkeypatch.setattr(policy.net.unet, "forward", oracle(other))
+    assert float(policy.loss(batch)["loss"]) > 0.1
+    with pytest.raises(ValueError, match="prediction must be one of"):
+        make_config("tiny", prediction="velocity")
 
 
 def tiny_policy(n_cameras: int = 1, **overrides) -> DiffusionPolicy:
