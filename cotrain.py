@@ -206,6 +206,17 @@ def norm_stats(data: EpisodeSet) -> dict[str, np.ndarray]:
             "action_min": a.min(0) - 1e-4, "action_max": a.max(0) + 1e-4}
 
 
+def widen_action_range(stats: dict[str, np.ndarray], static: EpisodeSet) -> dict[str, np.ndarray]:
+    """The stats with action_min and action_max over the static actions too (their base 0, as the mixture
+    trains them). Diffusion's targets must lie in [-1, 1]: from the mobile task's range alone, a joint that the
+    mobile task barely moves scales the static task's values of it a thousandfold (insertion's right forearm
+    roll in transfer_cube's range: up to 1,284), where DDIM, clipping to [-1, 1], can never go."""
+    a = np.concatenate(static.action)
+    a[:, 14:] = 0.0
+    return {**stats, "action_min": np.minimum(stats["action_min"], a.min(0) - 1e-4),
+            "action_max": np.maximum(stats["action_max"], a.max(0) + 1e-4)}
+
+
 def normalize_action(action: np.ndarray, stats: dict, how: str) -> np.ndarray:
     """meanstd: (a - mean) / std (ACT); minmax: the demonstrations' range to [-1, 1] (Diffusion)."""
     if how == "minmax":
@@ -558,7 +569,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
     mobile = EpisodeSet(cfg.mobile, tuple(cfg.cameras) if cfg.cameras else None, cfg.base_smoothing)
     static = EpisodeSet(cfg.static, mobile.cameras, cfg.base_smoothing) if cfg.static else None
-    stats = norm_stats(mobile)  # the mobile task's statistics alone
+    stats = norm_stats(mobile)  # the mobile task's statistics alone (Diffusion's range: see widen_action_range)
     train_eps, val_eps = split_episodes(len(mobile), cfg.train_ratio, cfg.seed)
     image_size = tuple(cfg.image_size or mobile_image_size(mobile))
     if resume:  # the weights (and VINN's index, rebuilt at the end) belong to the cameras and size they saw
@@ -625,6 +636,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError("--pretrain-steps needs --static data")
     static_prob = (StaticSchedule(cfg.pretrain_steps * per_step) if cfg.pretrain_steps else cfg.static_prob)
     action_norm = getattr(model, "action_normalization", "meanstd")
+    if action_norm == "minmax" and static is not None and (cfg.static_prob > 0 or cfg.pretrain_steps) and not resume:
+        stats = widen_action_range(stats, static)
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
                         stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, augment, cfg.qpos_noise,
                         action_norm)

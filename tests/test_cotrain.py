@@ -407,6 +407,29 @@ def test_bf16_inference_gives_the_fp32_actions_within_a_tolerance(data, tmp_path
         assert error.max() < 0.05, error.max(axis=0)
 
 
+def test_diffusions_action_range_holds_the_static_actions_it_trains_on(data, tmp_path):
+    """The static episodes' arm actions sit near 5, the mobile ones' near 0: in the mobile range alone they
+    would be targets near 20 in Diffusion's [-1, 1]. Co-trained, the range covers them; without static
+    samples drawn it is the mobile one; ACT's mean and std stay the mobile task's."""
+    mobile, static = EpisodeSet([data["mobile"]]), EpisodeSet([data["static"]])
+    train(tiny_cfg(data, tmp_path / "co", policy="diffusion", steps=2, val_every=2))
+    stats = {k: v.numpy() for k, v in torch.load(tmp_path / "co" / "policy_last.ckpt", weights_only=True)
+             ["stats"].items()}
+    both = np.concatenate(mobile.action + [np.c_[a[:, :14], np.zeros((len(a), 2))] for a in static.action])
+    np.testing.assert_allclose(stats["action_min"], both.min(0) - 1e-4, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(stats["action_max"], both.max(0) + 1e-4, rtol=1e-5, atol=1e-6)
+    mix = Mixture(Pool(mobile, np.arange(len(mobile))), Pool(static, np.arange(len(static))), stats, 8, (H, W),
+                  0, 0.5, action_norm="minmax")
+    items = [mix[n] for n in range(40)]
+    assert any(bool(it["is_static"]) for it in items)
+    assert max(float(it["action"].abs().max()) for it in items) <= 1.0
+    for name, kw in (("mobile_only", dict(policy="diffusion", static_prob=0.0)), ("act", dict(policy="act"))):
+        train(tiny_cfg(data, tmp_path / name, steps=2, val_every=2, **kw))
+        got = torch.load(tmp_path / name / "policy_last.ckpt", weights_only=True)["stats"]
+        for key, want in norm_stats(mobile).items():
+            np.testing.assert_allclose(got[key].numpy(), want, rtol=1e-5, atol=1e-6, err_msg=f"{name} {key}")
+
+
 def test_the_prediction_flag_reaches_diffusion_and_act_refuses_it(data, tmp_path):
     """--prediction must change the model that trains (its checkpoint's config), not only the run's log; a
     policy without the field says which field it lacks."""
