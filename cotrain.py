@@ -198,12 +198,15 @@ class Pool:
         return int(self.episodes[k]), int(u - (self.ends[k] - self.data.lengths[self.episodes[k]]))
 
 
+ACTION_RANGE_MARGIN = 1e-4  # Diffusion's action_min and action_max lie this far outside the actions (as the reference)
+
+
 def norm_stats(data: EpisodeSet) -> dict[str, np.ndarray]:
     """Mean and std of qpos and action over every timestep, std floored at 0.01; min and max for diffusion."""
     q, a = np.concatenate(data.qpos), np.concatenate(data.action)
     return {"qpos_mean": q.mean(0), "qpos_std": np.maximum(q.std(0, ddof=1), 1e-2),
             "action_mean": a.mean(0), "action_std": np.maximum(a.std(0, ddof=1), 1e-2),
-            "action_min": a.min(0) - 1e-4, "action_max": a.max(0) + 1e-4}
+            "action_min": a.min(0) - ACTION_RANGE_MARGIN, "action_max": a.max(0) + ACTION_RANGE_MARGIN}
 
 
 def widen_action_range(stats: dict[str, np.ndarray], static: EpisodeSet) -> dict[str, np.ndarray]:
@@ -213,8 +216,8 @@ def widen_action_range(stats: dict[str, np.ndarray], static: EpisodeSet) -> dict
     roll in transfer_cube's range: up to 1,284), where DDIM, clipping to [-1, 1], can never go."""
     a = np.concatenate(static.action)
     a[:, 14:] = 0.0
-    return {**stats, "action_min": np.minimum(stats["action_min"], a.min(0) - 1e-4),
-            "action_max": np.maximum(stats["action_max"], a.max(0) + 1e-4)}
+    return {**stats, "action_min": np.minimum(stats["action_min"], a.min(0) - ACTION_RANGE_MARGIN),
+            "action_max": np.maximum(stats["action_max"], a.max(0) + ACTION_RANGE_MARGIN)}
 
 
 def normalize_action(action: np.ndarray, stats: dict, how: str) -> np.ndarray:
