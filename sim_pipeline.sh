@@ -5,9 +5,9 @@
 # The defaults are the main job: a mobile task co-trained with static data, sized for two CPU cores. Every
 # setting can be changed from outside, e.g. a static task alone, or another budget:
 #   TASK=transfer_cube STATIC_TASK= EPISODES=50 STEPS=12000 TRIALS=50 bash sim_pipeline.sh
-# With RESULTS=DIR the evaluation's results.md/json, the training log and curve, the phase times, the data's
-# summary and digest (data.txt) and this command are copied to DIR (the results/ folder the README cites);
-# datasets and checkpoints stay in OUT.
+# With RESULTS=DIR the evaluation's results.md/json, the offline chunk error, the training log and curve, the
+# phase times, the data's summary and digest (data.txt) and this command are copied to DIR (the results/
+# folder the README cites); datasets and checkpoints stay in OUT.
 set -euo pipefail
 # one block, so bash has read all of it before it runs any: editing this file mid-run cannot break the run
 {
@@ -91,10 +91,15 @@ collect_s=$((t1 - t0))
 if [ -n "$DATA" ]; then collect_s=null; fi   # nothing was recorded: no collection time to report
 printf '{"collect_s": %s, "train_s": %d, "evaluate_s": %d}\n' "$collect_s" $((t2 - t1)) $((t3 - t2)) > "$OUT/times.json"
 echo "collect $(((t1 - t0) / 60)) min, train $(((t2 - t1) / 60)) min, evaluate $(((t3 - t2) / 60)) min"
+# offline, the fit: its chunks against the demonstrated next actions on the episodes training held out
+# (chunk_error.py; none when --train-ratio 1 held none out)
+$PY chunk_error.py "$OUT/$POLICY/policy_last.ckpt" --out "$OUT/eval/chunk_error.json" \
+    || echo "no chunk error: see the message above" >&2
 
 if [ -n "$RESULTS" ]; then
     mkdir -p "$RESULTS"
     cp "$OUT/eval/results.md" "$OUT/eval/results.json" "$OUT/$POLICY/curves.png" "$OUT/times.json" "$RESULTS/"
+    if [ -f "$OUT/eval/chunk_error.json" ]; then cp "$OUT/eval/chunk_error.json" "$RESULTS/"; fi
     # what it was trained on: episodes, lengths, action ranges and a digest of the data, which a re-recording
     # (or DATA reused) must match; folders named relative to the data folder
     $PY episodes.py info "$data/$TASK" ${STATIC_TASK:+"$data/static"} | sed "s|^$data/||" > "$RESULTS/data.txt"

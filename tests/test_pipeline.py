@@ -51,7 +51,10 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
     files = sorted(p.name for p in (tmp_path / "res").iterdir())
-    assert files == ["command.sh", "curves.png", "data.txt", "log.jsonl", "results.json", "results.md", "times.json"]
+    assert files == ["chunk_error.json", "command.sh", "curves.png", "data.txt", "log.jsonl", "results.json",
+                     "results.md", "times.json"]
+    fit = json.loads((tmp_path / "res" / "chunk_error.json").read_text())["runs"][0]
+    assert fit["step"] == 4 and fit["queries"] > 0 and len(fit["episodes"]) == 1  # EPISODES=2: one held out
     data = (tmp_path / "res" / "data.txt").read_text()
     digest = episodes.digest(tmp_path / "run" / "data" / "transfer_cube")
     assert data.startswith("transfer_cube: 2 episodes") and f"digest   sha256 {digest}" in data
