@@ -77,6 +77,9 @@ class TrainConfig:
                                     # reads the first of its 7, so 1 is the depth that code trains
     prediction: str | None = None   # what Diffusion Policy's U-Net predicts: epsilon (the noise, as the paper) or
                                     # sample (the clean chunk) (default: the preset's)
+    static_range: str = "widen"     # co-trained min-max policies (Diffusion): widen, their [-1, 1] action range over
+                                    # the static actions too; or clip, the mobile task's range, the static targets
+                                    # clipped into it (an ablation: the mobile task's resolution kept)
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
     cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
     augment: bool | None = None     # random 95% crop, rotation within 5 degrees and colour jitter, shared by all
@@ -198,6 +201,7 @@ class Pool:
         return int(self.episodes[k]), int(u - (self.ends[k] - self.data.lengths[self.episodes[k]]))
 
 
+STATIC_RANGES = ("widen", "clip")  # --static-range: how a co-trained min-max policy's range meets the static actions
 ACTION_RANGE_MARGIN = 1e-4  # Diffusion's action_min and action_max lie this far outside the actions (as the reference)
 
 
@@ -265,11 +269,12 @@ class Mixture(Dataset):
     """
 
     def __init__(self, mobile: Pool, static: Pool | None, stats: dict, chunk_size: int, image_size, seed: int,
-                 static_prob, augment: bool = False, qpos_noise: float = 0.0, action_norm: str = "meanstd"):
+                 static_prob, augment: bool = False, qpos_noise: float = 0.0, action_norm: str = "meanstd",
+                 clip_targets: bool = False):
         self.mobile, self.static = mobile, static
         self.stats = {k: v.astype(np.float32) for k, v in stats.items()}
         self.chunk_size, self.image_size, self.seed, self.augment = chunk_size, tuple(image_size), seed, augment
-        self.action_norm = action_norm
+        self.action_norm, self.clip_targets = action_norm, clip_targets  # clip: normalized targets into [-1, 1]
         self.static_prob = static_prob  # a float, or a function of the sample number (pretraining schedules)
         self.qpos_noise = qpos_noise
 
@@ -301,6 +306,8 @@ class Mixture(Dataset):
         if self.qpos_noise:  # the state seen, not the action targets: a copy of the motion so far says less
             qpos = qpos + rng.normal(0.0, self.qpos_noise, qpos.shape).astype(np.float32)
         action = normalize_action(action, s, self.action_norm)
+        if self.clip_targets:
+            action = np.clip(action, -1.0, 1.0)
         action[is_pad] = 0.0
         return {
             "qpos": torch.from_numpy((qpos - s["qpos_mean"]) / s["qpos_std"]),
@@ -567,6 +574,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError(f"--static-prob must be within [0, 1], got {cfg.static_prob}")
     if cfg.epochs < 0:
         raise ValueError(f"--epochs must be 0 (use --steps) or positive, got {cfg.epochs}")
+    if cfg.static_range not in STATIC_RANGES:
+        raise ValueError(f"--static-range must be one of {list(STATIC_RANGES)}, got {cfg.static_range!r}")
 
     bf16 = use_bf16(cfg.precision, device)
     resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
@@ -639,11 +648,16 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError("--pretrain-steps needs --static data")
     static_prob = (StaticSchedule(cfg.pretrain_steps * per_step) if cfg.pretrain_steps else cfg.static_prob)
     action_norm = getattr(model, "action_normalization", "meanstd")
-    if action_norm == "minmax" and static is not None and (cfg.static_prob > 0 or cfg.pretrain_steps) and not resume:
+    if cfg.static_range != "widen" and action_norm != "minmax":
+        raise ValueError(f"--static-range {cfg.static_range}: only for policies that scale actions to [-1, 1] "
+                         f"(diffusion); {cfg.policy} normalizes by the mobile task's mean and std")
+    clip_targets = action_norm == "minmax" and cfg.static_range == "clip"
+    if (action_norm == "minmax" and not clip_targets and static is not None
+            and (cfg.static_prob > 0 or cfg.pretrain_steps) and not resume):
         stats = widen_action_range(stats, static)
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
                         stats, model_cfg.chunk_size, image_size, cfg.seed, static_prob, augment, cfg.qpos_noise,
-                        action_norm)
+                        action_norm, clip_targets)
     loader = DataLoader(train_set, batch_size=B, sampler=StepSampler(step, total, B, rank, world),
                         num_workers=cfg.workers, prefetch_factor=4 if cfg.workers else None,
                         pin_memory=device.type == "cuda",
@@ -825,6 +839,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("backbone_width", metavar="CHANNELS")
     add("dec_layers", metavar="N")
     add("prediction", choices=list(PREDICTIONS))
+    add("static_range", choices=list(STATIC_RANGES))
     add("image_size", metavar=("H", "W"))
     add("cameras", metavar="CAM")
     add("augment")

@@ -430,6 +430,38 @@ def test_diffusions_action_range_holds_the_static_actions_it_trains_on(data, tmp
             np.testing.assert_allclose(got[key].numpy(), want, rtol=1e-5, atol=1e-6, err_msg=f"{name} {key}")
 
 
+def test_static_range_clip_keeps_the_mobile_range_and_clips_the_static_targets_into_it(data, tmp_path,
+                                                                                        monkeypatch):
+    """The ablation of the widened range: the checkpoint keeps the mobile task's range, and the static
+    samples the training draws (arm actions near 5, targets near 20 in that range) are clipped to [-1, 1]
+    while the mobile ones are untouched; ACT, which has no such range, refuses the flag."""
+    mobile = EpisodeSet([data["mobile"]])
+    made = []
+
+    class Seen(Mixture):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(cotrain, "Mixture", Seen)
+    train(tiny_cfg(data, tmp_path / "clip", policy="diffusion", static_range="clip", steps=2, val_every=2))
+    got = torch.load(tmp_path / "clip" / "policy_last.ckpt", weights_only=True)["stats"]
+    for key in ("action_min", "action_max"):
+        np.testing.assert_allclose(got[key].numpy(), norm_stats(mobile)[key], rtol=1e-5, atol=1e-6)
+    items = [made[0][n] for n in range(40)]
+    static_items = [it for it in items if it["is_static"]]
+    mobile_items = [it for it in items if not it["is_static"]]
+    assert static_items and mobile_items
+    assert all(float(it["action"][~it["is_pad"], :14].min()) == 1.0 for it in static_items)  # all clipped at 1
+    unclipped = Mixture(Pool(mobile, np.arange(len(mobile))), None, made[0].stats, 8, (H, W), 0, 0.0,
+                        action_norm="minmax")
+    assert float(unclipped[0]["action"].abs().max()) < 1.0  # mobile targets lie inside: clipping leaves them
+    with pytest.raises(ValueError, match="static-range clip.*act"):
+        train(tiny_cfg(data, tmp_path / "act", static_range="clip", steps=2, val_every=2))
+    with pytest.raises(ValueError, match="--static-range must be one of"):
+        train(tiny_cfg(data, tmp_path / "bad", policy="diffusion", static_range="crop", steps=2, val_every=2))
+
+
 def test_the_prediction_flag_reaches_diffusion_and_act_refuses_it(data, tmp_path):
     """--prediction must change the model that trains (its checkpoint's config), not only the run's log; a
     policy without the field says which field it lacks."""
