@@ -89,6 +89,13 @@ def validation_episodes(policy: LoadedPolicy, dirs: list[str] | None = None) -> 
     return data, val
 
 
+def shown(path: str | os.PathLike) -> str:
+    """A path as a results file should name it: relative to the working folder when inside it, so that no
+    machine's folders are written into results."""
+    here, full = Path.cwd().resolve(), Path(path).resolve()
+    return str(full.relative_to(here)) if full.is_relative_to(here) else str(path)
+
+
 def markdown(rows: Sequence[dict]) -> str:
     head = "| checkpoint | step | queries | " + " | ".join(GROUPS) + " |"
     lines = [head, "|---" * (len(GROUPS) + 3) + "|"]
@@ -114,8 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             policy = load_policy(path)
             data, val = validation_episodes(policy, cfg.data)
             errors = chunk_errors(policy, data, val, cfg.every, cfg.start, cfg.stop)
-            rows.append({"ckpt": path, "kind": policy.kind, "step": policy.step,
-                         "episodes": [str(data.paths[i]) for i in val], **errors})
+            rows.append({"ckpt": shown(path), "kind": policy.kind, "step": policy.step,
+                         "episodes": [shown(data.paths[i]) for i in val], **errors})
     except (ValueError, OSError) as e:  # CheckpointError and EpisodeError are ValueErrors
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -69,7 +69,7 @@ def test_the_queried_steps_are_every_nth_in_the_window_of_the_episodes_asked_for
         chunk_errors(policy, episodes, [2], every=0)
 
 
-def test_a_checkpoint_is_measured_on_the_episodes_it_held_out(data, tmp_path, capsys):
+def test_a_checkpoint_is_measured_on_the_episodes_it_held_out(data, tmp_path, capsys, monkeypatch):
     train(tiny_cfg(data, tmp_path / "run", cameras=["cam_high"], seed=3))
     ckpt = tmp_path / "run" / "policy_last.ckpt"
     policy = load_policy(ckpt)
@@ -77,9 +77,11 @@ def test_a_checkpoint_is_measured_on_the_episodes_it_held_out(data, tmp_path, ca
     # the one episode training held out: the training log names how many trained
     assert len(val) == 1 and "(3 train, 1 val)" in capsys.readouterr().err
     out = tmp_path / "errors.json"
+    monkeypatch.chdir(tmp_path)  # the results name the files relative to where it runs, not the machine's folders
     assert chunk_error.main([str(ckpt), "--every", "10", "--out", str(out)]) == 0
     row = json.loads(out.read_text())["runs"][0]
-    assert row["queries"] == 3 and row["episodes"] == [str(episodes.paths[val[0]])] and row["step"] == 6
+    assert row["ckpt"] == "run/policy_last.ckpt" and row["step"] == 6
+    assert row["queries"] == 3 and row["episodes"] == [str(episodes.paths[val[0]])]  # data outside: as given
     assert row["arms"] > 0 and set(row["per_dim"]) == set(ACTION_NAMES)
 
 
