@@ -651,8 +651,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     if cfg.static_range != "widen" and action_norm != "minmax":
         raise ValueError(f"--static-range {cfg.static_range}: only for policies that scale actions to [-1, 1] "
                          f"(diffusion); {cfg.policy} normalizes by the mobile task's mean and std")
-    clip_targets = action_norm == "minmax" and cfg.static_range == "clip"
-    if (action_norm == "minmax" and not clip_targets and static is not None
+    clip_targets = cfg.static_range == "clip"  # a min-max policy's, past the check above
+    if (action_norm == "minmax" and cfg.static_range == "widen" and static is not None
             and (cfg.static_prob > 0 or cfg.pretrain_steps) and not resume):
         stats = widen_action_range(stats, static)
     train_set = Mixture(Pool(mobile, train_eps), Pool(static, np.arange(len(static))) if static else None,
