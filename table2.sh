@@ -7,6 +7,7 @@
 # table, and the table (results/table2/README.md, tables.py) is rebuilt after every run.
 #   bash table2.sh                                  # everything: 12 trainings, hours on two CPU cores
 #   TASKS=transfer_cube POLICIES=act bash table2.sh # a part of it
+# The table also holds the runs of ALSO_RESULTS, made outside this script on the same demonstrations and seeds.
 set -euo pipefail
 {
 cd "$(dirname "$0")"
@@ -28,6 +29,11 @@ PARK_PUSH=${PARK_PUSH-}
 DRIVE_PUSH=${DRIVE_PUSH-"0.05 0.10 0.15"}
 OUT=${OUT:-runs/table2}                # datasets and checkpoints (not in git)
 RESULTS_ROOT=${RESULTS_ROOT:-results/table2}
+# open_drawer's ACT cells: the 20,000-step recipe of the README's Results (width-32 backbone, one decoder layer,
+# qpos noise 0.05), two training seeds, run by sim_pipeline.sh on this script's open_drawer demonstrations
+# (the digests in their data.txt) and evaluated on its 50 scene seeds
+ALSO_RESULTS=${ALSO_RESULTS-$(for s in 0 1; do for how in cotrain mobile_only; do
+    echo "results/open_drawer_${how}_width32_dec1_qpos_noise_20k_fp32_s$s/results.json"; done; done)}
 
 static_task() { if [ "$1" = transfer_cube ]; then echo insertion; else echo transfer_cube; fi; }
 steps_of() { case "$1" in act) echo "$STEPS_ACT";; diffusion) echo "$STEPS_DIFFUSION";; *) echo "$STEPS_VINN";; esac; }
@@ -57,10 +63,10 @@ for task in $TASKS; do
             if [ ! -d "$data/$task" ]; then   # keep this run's recording for the task's other runs
                 rm -rf "$data" && mv "$OUT/$task/$policy-$how-s$SEED/data" "$data"
             fi
-            $PY tables.py "$RESULTS_ROOT" --out "$RESULTS_ROOT/README.md" > /dev/null
+            $PY tables.py "$RESULTS_ROOT" $ALSO_RESULTS --out "$RESULTS_ROOT/README.md" > /dev/null
         done
     done
 done
-$PY tables.py "$RESULTS_ROOT" --out "$RESULTS_ROOT/README.md"
+$PY tables.py "$RESULTS_ROOT" $ALSO_RESULTS --out "$RESULTS_ROOT/README.md"
 exit
 }

@@ -2,6 +2,7 @@
 whole task as columns (cells as evaluate.py writes them: rate, successes/attempts, 95% Wilson interval).
 
     python tables.py results/table2                        # every results.json below the folder(s)
+    python tables.py results/table2 results/other_run/results.json   # and one run kept elsewhere
     python tables.py results/table2 --out results/table2/README.md
 
 Table 2 of the paper compares policy classes (ACT, Diffusion Policy, VINN), each co-trained and not; Table 1
@@ -43,7 +44,9 @@ def load_run(path: Path) -> dict:
 
 
 def find_runs(dirs: Sequence[str | os.PathLike]) -> list[dict]:
-    paths = sorted(p for d in dirs for p in Path(d).rglob("results.json"))
+    """Every results.json below the folders, and the results.json files named themselves (only those: a run's
+    folder may hold other evaluations of the same policy, on more seeds or its training scenes)."""
+    paths = sorted({p for d in map(Path, dirs) for p in ([d] if d.is_file() else d.rglob("results.json"))})
     if not paths:
         raise ValueError(f"no results.json under {', '.join(map(str, dirs))}")
     return [load_run(p) for p in paths]
@@ -60,7 +63,7 @@ def comparison_table(runs: Sequence[dict], root: Path | None = None) -> str:
     for task in sorted({r["task"] for r in runs}):
         rows = sorted((r for r in runs if r["task"] == task),
                       key=lambda r: (order.index(r["kind"]) if r["kind"] in order else len(order),
-                                     -(r["static_prob"] or 0), r["seed"] or 0))
+                                     -(r["static_prob"] or 0), r["seed"] or 0, r["steps"]))
         names = [s["name"] for s in rows[0]["stages"]]
         if any([s["name"] for s in r["stages"]] != names for r in rows):
             raise ValueError(f"{task}: the runs' sub-tasks differ; evaluate them with the same stages")
@@ -82,7 +85,8 @@ def comparison_table(runs: Sequence[dict], root: Path | None = None) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("dirs", nargs="+", metavar="DIR", help="folders searched for results.json (recursively)")
+    p.add_argument("dirs", nargs="+", metavar="DIR",
+                   help="folders searched for results.json (recursively), or results.json files themselves")
     p.add_argument("--out", metavar="FILE", help="write the Markdown there (and the rows as JSON beside it)")
     args = p.parse_args(argv)
     try:

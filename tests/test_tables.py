@@ -40,3 +40,19 @@ def test_runs_whose_sub_tasks_differ_are_not_put_in_one_table(tmp_path):
         tables.comparison_table(tables.find_runs([tmp_path]))
     with pytest.raises(ValueError, match="no results.json"):
         tables.find_runs([tmp_path / "a" / "nothing"])
+
+
+def test_a_results_file_named_adds_that_run_alone_beside_the_folders(tmp_path):
+    """A run kept outside the table's folder joins it by its results.json, without the other evaluations
+    (more seeds, training scenes) that its folder holds."""
+    write_run(tmp_path / "table" / "od_act_cotrained_s0", "act", 0.5, 0, [2, 1])
+    elsewhere = tmp_path / "od_act_20k"
+    write_run(elsewhere, "act", 0.5, 0, [2, 2, 2])
+    write_run(elsewhere / "more_seeds", "act", 0.5, 0, [0])
+    runs = tables.find_runs([tmp_path / "table", elsewhere / "results.json"])
+    assert sorted(r["path"] for r in runs) == [str(elsewhere), str(tmp_path / "table" / "od_act_cotrained_s0")]
+    assert len(tables.find_runs([tmp_path / "table", elsewhere])) == 3  # a folder brings all it holds
+    for r in runs:  # rows told apart by steps alone come in order of steps
+        r["steps"] = 8000 if r["path"] == str(elsewhere) else 12000
+    rows = [line for line in tables.comparison_table(runs).splitlines() if line.startswith("| ACT")]
+    assert [r.split(" | ")[3] for r in rows] == ["8000", "12000"]
