@@ -60,7 +60,8 @@ def chunk_errors(policy: LoadedPolicy, data: EpisodeSet, episodes: Sequence[int]
             demo = data.action[i][t:t + policy.chunk_size]
             errors.append(np.abs(chunk[:len(demo)] - demo).mean(0))
     if not errors:
-        raise ValueError(f"no step to query: episodes {list(episodes)} have none from step {start} below {stop}")
+        window = f"from step {start}" + (f" below {stop}" if stop is not None else " before their last")
+        raise ValueError(f"no step to query: episodes {list(episodes)} have none {window}")
     per_dim = np.mean(np.asarray(errors, np.float64), 0)
     return {"queries": len(errors), "per_dim": dict(zip(ACTION_NAMES, per_dim.round(6).tolist(), strict=True)),
             **{name: round(float(per_dim[s].mean()), 6) for name, s in GROUPS.items()}}

@@ -63,7 +63,7 @@ def test_the_queried_steps_are_every_nth_in_the_window_of_the_episodes_asked_for
     policy.queried.clear()
     assert chunk_errors(policy, episodes, [2], every=4, start=3, stop=12)["queries"] == 3
     assert policy.queried == [(2, 3), (2, 7), (2, 11)]
-    with pytest.raises(ValueError, match="no step to query"):
+    with pytest.raises(ValueError, match="none from step 40 before their last"):
         chunk_errors(policy, episodes, [2], start=40)
     with pytest.raises(ValueError, match="--every"):
         chunk_errors(policy, episodes, [2], every=0)
