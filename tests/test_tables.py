@@ -38,8 +38,11 @@ def test_runs_whose_sub_tasks_differ_are_not_put_in_one_table(tmp_path):
     write_run(tmp_path / "b", "act", 0.0, 0, [1], names=("navigate", "open"))
     with pytest.raises(ValueError, match="sub-tasks differ"):
         tables.comparison_table(tables.find_runs([tmp_path]))
-    with pytest.raises(ValueError, match="no results.json"):
-        tables.find_runs([tmp_path / "a" / "nothing"])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no results.json under .*empty"):
+        tables.find_runs([tmp_path / "empty"])
+    with pytest.raises(ValueError, match="not found: .*gone.json"):  # a run named but missing is not dropped
+        tables.find_runs([tmp_path / "a", tmp_path / "gone.json"])
 
 
 def test_a_results_file_named_adds_that_run_alone_beside_the_folders(tmp_path):
