@@ -46,10 +46,11 @@ def load_run(path: Path) -> dict:
 def find_runs(dirs: Sequence[str | os.PathLike]) -> list[dict]:
     """Every results.json below the folders, and the results.json files named themselves (only those: a run's
     folder may hold other evaluations of the same policy, on more seeds or its training scenes)."""
-    missing = [str(d) for d in dirs if not Path(d).exists()]
+    dirs = [Path(d) for d in dirs]
+    missing = [str(d) for d in dirs if not d.exists()]
     if missing:
         raise ValueError(f"not found: {', '.join(missing)} (expected a folder of runs or a results.json)")
-    paths = sorted({p for d in map(Path, dirs) for p in ([d] if d.is_file() else d.rglob("results.json"))})
+    paths = sorted({p for d in dirs for p in ([d] if d.is_file() else d.rglob("results.json"))})
     if not paths:
         raise ValueError(f"no results.json under {', '.join(map(str, dirs))}")
     return [load_run(p) for p in paths]

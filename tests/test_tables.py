@@ -55,7 +55,7 @@ def test_a_results_file_named_adds_that_run_alone_beside_the_folders(tmp_path):
     runs = tables.find_runs([tmp_path / "table", elsewhere / "results.json"])
     assert sorted(r["path"] for r in runs) == [str(elsewhere), str(tmp_path / "table" / "od_act_cotrained_s0")]
     assert len(tables.find_runs([tmp_path / "table", elsewhere])) == 3  # a folder brings all it holds
-    for r in runs:  # rows told apart by steps alone come in order of steps
-        r["steps"] = 8000 if r["path"] == str(elsewhere) else 12000
+    for r in runs:  # rows told apart by steps alone come in order of steps, not of their paths
+        r["steps"] = 12000 if r["path"] == str(elsewhere) else 8000
     rows = [line for line in tables.comparison_table(runs).splitlines() if line.startswith("| ACT")]
     assert [r.split(" | ")[3] for r in rows] == ["8000", "12000"]
