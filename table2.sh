@@ -33,7 +33,7 @@ RESULTS_ROOT=${RESULTS_ROOT:-results/table2}
 # qpos noise 0.05), two training seeds, run by sim_pipeline.sh on this script's open_drawer demonstrations
 # (the digests in their data.txt) and evaluated on its 50 scene seeds
 ALSO_RESULTS=${ALSO_RESULTS-$(for s in 0 1; do for how in cotrain mobile_only; do
-    echo "results/open_drawer_${how}_width32_dec1_qpos_noise_20k_fp32_s$s/results.json"; done; done)}
+    echo "results/table1/open_drawer_${how}_width32_dec1_qpos_noise_20k_fp32_s$s/results.json"; done; done)}
 
 static_task() { if [ "$1" = transfer_cube ]; then echo insertion; else echo transfer_cube; fi; }
 steps_of() { case "$1" in act) echo "$STEPS_ACT";; diffusion) echo "$STEPS_DIFFUSION";; *) echo "$STEPS_VINN";; esac; }

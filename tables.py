@@ -2,7 +2,7 @@
 whole task as columns (cells as evaluate.py writes them: rate, successes/attempts, 95% Wilson interval).
 
     python tables.py results/table2                        # every results.json below the folder(s)
-    python tables.py results/table2 results/other_run/results.json   # and one run kept elsewhere
+    python tables.py results/table2 results/table1/RUN/results.json  # and a run kept elsewhere
     python tables.py results/table2 --out results/table2/README.md
 
 Table 2 of the paper compares policy classes (ACT, Diffusion Policy, VINN), each co-trained and not; Table 1

@@ -1,0 +1,9 @@
+# the command that made these results, from the repository root
+TASK=open_drawer STATIC_TASK=transfer_cube EPISODES=50 STATIC_EPISODES=50 SIZE=120\ 160 CAMERAS=cam_high PARK_ERROR=0.02\ 0.08\ 0.10 PARK_PUSH='' DRIVE_PUSH=0.05\ 0.10\ 0.15 POLICY=act STEPS=12000 LR_SCHEDULE=cosine STATIC_PROB=0.5 SEED=0 TRIALS=50 TRAIN_ARGS=--backbone-width\ 32\ --qpos-noise\ 0.05 EVAL_ARGS=--videos\ 4 EVAL_WORKERS=2 bash sim_pipeline.sh
+# (run with PYTHON=.venv/bin/python OUT=runs/od_w32_qn05 RESULTS=results/open_drawer_recipe/open_drawer_cotrain_width32_qpos_noise_fp32_s0)
+# and the same policy on 50 more unseen scene seeds (more_seeds/):
+python evaluate.py --ckpt runs/od_w32_qn05/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+    --seed 100050 --workers 2 --out runs/od_w32_qn05/eval_b
+# and in the scenes of its own demonstrations (training_seeds/, a diagnosis):
+python evaluate.py --ckpt runs/od_w32_qn05/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
+    --training-seeds --workers 2 --out runs/od_w32_qn05/eval_train
