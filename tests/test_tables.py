@@ -1,4 +1,8 @@
 import json
+import os
+import re
+import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -59,3 +63,18 @@ def test_a_results_file_named_adds_that_run_alone_beside_the_folders(tmp_path):
         r["steps"] = 12000 if r["path"] == str(elsewhere) else 8000
     rows = [line for line in tables.comparison_table(runs).splitlines() if line.startswith("| ACT")]
     assert [r.split(" | ")[3] for r in rows] == ["8000", "12000"]
+
+
+def test_the_committed_table2_readme_is_what_table2_sh_rebuilds(monkeypatch):
+    """results/table2/README.md is tables.py's table of results/table2 and the runs table2.sh's ALSO_RESULTS
+    names by default: moving a run without rebuilding the table, or the script's paths not following a move,
+    fails here."""
+    root = Path(__file__).resolve().parents[1]
+    script = (root / "table2.sh").read_text()
+    default = re.search(r"ALSO_RESULTS=\$\{ALSO_RESULTS-\$\((.*?)\)\}\n", script, re.S).group(1)
+    env = {k: v for k, v in os.environ.items() if k != "ALSO_RESULTS"}
+    also = subprocess.run(["bash", "-c", default], capture_output=True, text=True, check=True, env=env).stdout.split()
+    assert len(also) == 4 and all((root / p).is_file() for p in also), also
+    monkeypatch.chdir(root)  # the table links its runs relative to the README, as table2.sh runs it
+    table = tables.comparison_table(tables.find_runs(["results/table2", *also]), Path("results/table2"))
+    assert (root / "results" / "table2" / "README.md").read_text() == table + "\n"

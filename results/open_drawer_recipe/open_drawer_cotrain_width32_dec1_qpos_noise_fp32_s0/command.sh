@@ -10,7 +10,7 @@ python evaluate.py --ckpt runs/od_w32_d1/act/policy_last.ckpt --sim --task open_
 python evaluate.py --ckpt runs/od_w32_d1/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
     --training-seeds --workers 2 --out runs/od_w32_d1/eval_train
 # the parking-against-layout fit of the table in README.md:
-python results/open_drawer_recipe/open_drawer_cotrain_width48_qpos_noise_fp32_s0/park_vs_scene.py \
+python analysis.py park-vs-scene \
     results/open_drawer_recipe/open_drawer_cotrain_width32_dec1_qpos_noise_fp32_s0/results.json \
     results/open_drawer_recipe/open_drawer_cotrain_width32_dec1_qpos_noise_fp32_s0/more_seeds/results.json \
     results/open_drawer_recipe/open_drawer_cotrain_width32_dec1_qpos_noise_fp32_s0/training_seeds/results.json

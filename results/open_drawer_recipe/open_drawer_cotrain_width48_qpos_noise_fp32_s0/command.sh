@@ -15,7 +15,7 @@ python evaluate.py --ckpt runs/od_w48_qn05/act/policy_last.ckpt --sim --task ope
     --temporal-ensemble --workers 2 --out runs/od_w48_qn05/eval_te
 # the parking against each scene's layout (the table in README.md), from the committed results.json files:
 d=results/open_drawer_recipe/open_drawer_cotrain_width48_qpos_noise_fp32_s0
-PYTHONPATH=. python $d/park_vs_scene.py $d/results.json $d/more_seeds/results.json $d/training_seeds/results.json \
+python analysis.py park-vs-scene $d/results.json $d/more_seeds/results.json $d/training_seeds/results.json \
     results/open_drawer_recipe/open_drawer_cotrain_width32_fp32_s0/results.json \
     results/open_drawer_recipe/open_drawer_cotrain_width32_qpos_noise_fp32_s0/results.json \
     results/open_drawer_recipe/open_drawer_cotrain_width32_qpos_noise_fp32_s0/more_seeds/results.json \

@@ -10,15 +10,16 @@ python evaluate.py --ckpt runs/od_w32_d1_20k/act/policy_last.ckpt --sim --task o
 python evaluate.py --ckpt runs/od_w32_d1_20k/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
     --training-seeds --workers 2 --out runs/od_w32_d1_20k/eval_train
 # the parking-against-layout fit of the table in README.md:
-python results/open_drawer_recipe/open_drawer_cotrain_width48_qpos_noise_fp32_s0/park_vs_scene.py \
+python analysis.py park-vs-scene \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/results.json \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/more_seeds/results.json \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/training_seeds/results.json
 # the seed-by-seed comparison with the other policies evaluated on the same 100 seeds (paired_seeds.md):
-python results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/paired_seeds.py \
+python analysis.py paired \
     results/open_drawer_recipe/open_drawer_cotrain_width32_dec1_qpos_noise_fp32_s0 \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0 \
-    results/open_drawer_recipe/open_drawer_cotrain_16k_s0 results/open_drawer_recipe/open_drawer_cotrain_drive_push_s0
+    results/open_drawer_recipe/open_drawer_cotrain_16k_s0 results/open_drawer_recipe/open_drawer_cotrain_drive_push_s0 \
+    > results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/paired_seeds.md
 # executed other ways (query_every_18/, query_every_9/; each with more_seeds/), the same for seed 1's checkpoint:
 for q in 18 9; do
   python evaluate.py --ckpt runs/od_w32_d1_20k/act/policy_last.ckpt --sim --task open_drawer --trials 50 \

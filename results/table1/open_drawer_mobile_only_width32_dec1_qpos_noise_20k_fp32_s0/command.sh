@@ -7,7 +7,7 @@ TASK=open_drawer STATIC_TASK=transfer_cube EPISODES=50 STATIC_EPISODES=50 SIZE=1
 python evaluate.py --ckpt runs/od_w32_d1_20k_mo/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
     --seed 100050 --workers 2 --out runs/od_w32_d1_20k_mo/eval_b
 # paired by scene seed with the co-trained policies of the same recipe (README.md):
-python results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/paired_seeds.py \
+python analysis.py paired \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0 \
     results/table1/open_drawer_mobile_only_width32_dec1_qpos_noise_20k_fp32_s0 \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s1

@@ -14,7 +14,7 @@ python evaluate.py --ckpt runs/od_w32_d1_20k_mo_s1/act/policy_last.ckpt --sim --
 python evaluate.py --ckpt runs/od_w32_d1_20k_mo_s1/act/policy_last.ckpt --sim --task open_drawer --trials 50 \
     --seed 100050 --workers 2 --out runs/od_w32_d1_20k_mo_s1/eval_b
 # paired by scene seed with the other three policies of Table 1 on this recipe (README.md):
-python results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0/paired_seeds.py \
+python analysis.py paired \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s0 \
     results/table1/open_drawer_cotrain_width32_dec1_qpos_noise_20k_fp32_s1 \
     results/table1/open_drawer_mobile_only_width32_dec1_qpos_noise_20k_fp32_s0 \
