@@ -19,8 +19,9 @@ turns dark grey) while PNG stores them exactly, in fewer bytes.
     python episodes.py info DIR [DIR ...]           summary of each folder, with a digest of its data
     python episodes.py check DIR [DIR ...]          validate every file, exit 1 if any is bad
     python episodes.py video FILE [--out PATH]      mp4 (H.264) of the cameras and a png of the actions
-    python episodes.py export-lerobot DIR OUT       the episodes as a LeRobotDataset v3.0 (lerobot_format.py)
-    python episodes.py import-lerobot ROOT OUT      a LeRobotDataset v3.0 as ALOHA HDF5 episodes
+
+LeRobot datasets have their own command, `python lerobot_format.py export|import`: that module builds on
+this one, and this one imports nothing of the project.
 """
 
 import argparse
@@ -59,6 +60,11 @@ class EpisodeError(ValueError):
 def _reason(e: BaseException) -> str:
     """An exception as one line, so CLI errors stay one line."""
     return " ".join(str(e).split()) or type(e).__name__
+
+
+def counted(n: int, noun: str) -> str:
+    """"1 file", "2 files": a count and its noun, for messages."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 # -----------------------------------------------------------------------------
@@ -445,7 +451,7 @@ class Episode:
         if cam not in self._file_cameras:
             raise EpisodeError(f"{self.path}: no camera {cam!r}; the file has {self._file_cameras}")
         if not 0 <= t < len(self):
-            raise IndexError(f"{self.path}: t={t} is out of range for an episode of {len(self)} steps")
+            raise IndexError(f"{self.path}: t={t} is out of range for an episode of {counted(len(self), 'step')}")
         key = f"observations/images/{cam}"
         try:
             data = self._image_datasets[cam][t]
@@ -569,7 +575,7 @@ def check_episode(path: str | Path) -> list[str]:
                 bad = ~np.isfinite(getattr(ep, name))
                 if bad.any():
                     t, d = np.argwhere(bad)[0]
-                    problems.append(f"{ep.path}: {name} has {bad.sum()} NaN/inf values "
+                    problems.append(f"{ep.path}: {name} has {counted(int(bad.sum()), 'NaN/inf value')} "
                                     f"(first at t={t}, {names[d]})")
             shapes: dict[tuple, str] = {}
             for cam in ep.camera_names:
@@ -580,8 +586,8 @@ def check_episode(path: str | Path) -> list[str]:
                     except EpisodeError:
                         failed.append(t)
                 if failed:
-                    problems.append(f"{ep.path}: /observations/images/{cam}: {len(failed)} of {len(ep)} "
-                                    f"frames cannot be read or decoded (first at t={failed[0]})")
+                    problems.append(f"{ep.path}: /observations/images/{cam}: {len(failed)} of "
+                                    f"{counted(len(ep), 'frame')} cannot be read or decoded (first at t={failed[0]})")
             if len(shapes) > 1:
                 problems.append(f"{ep.path}: images differ in shape: "
                                 + ", ".join(f"{shape} at {where}" for shape, where in shapes.items()))
@@ -653,8 +659,8 @@ def _info(dirs: Sequence[str]) -> None:
                 lo, hi = np.minimum(lo, ep.action.min(0)), np.maximum(hi, ep.action.max(0))
         steps = sum(lengths)
         size = sum(path.stat().st_size for path in paths)
-        print(f"{folder}: {len(paths)} episodes, {steps} steps ({steps * DT:.1f} s at {1 / DT:.0f} Hz), "
-              f"{_human_bytes(size)} on disk")
+        print(f"{folder}: {counted(len(paths), 'episode')}, {counted(steps, 'step')} "
+              f"({steps * DT:.1f} s at {1 / DT:.0f} Hz), {_human_bytes(size)} on disk")
         print(f"  length   min {min(lengths)}  mean {np.mean(lengths):.1f}  max {max(lengths)}")
         print(f"  cameras  {_one_or_mixed(cameras)}")
         print(f"  images   {_one_or_mixed(shapes)}, {_one_or_mixed(kinds)}")
@@ -685,8 +691,8 @@ def _check(dirs: Sequence[str]) -> int:
             else:
                 with Episode(path) as ep:
                     print(f"OK  {path}" + ("  (partial: cut short by a fault)" if ep.attrs.get("partial") else ""))
-    missing = f", {unusable} folders missing or empty" if unusable else ""
-    print(f"{checked} files checked, {bad} bad{missing}")
+    missing = f", {counted(unusable, 'folder')} missing or empty" if unusable else ""
+    print(f"{counted(checked, 'file')} checked, {bad} bad{missing}")
     return 1 if bad or unusable else 0
 
 
@@ -708,7 +714,7 @@ def _plot_actions(ep: Episode, out: Path) -> None:
     axes[0].legend(fontsize=7)
     for ax in axes[-4:]:
         ax.set_xlabel("time (s)", fontsize=8)
-    fig.suptitle(f"{ep.path.name}: {len(ep)} steps")
+    fig.suptitle(f"{ep.path.name}: {counted(len(ep), 'step')}")
     fig.savefig(out, dpi=80)
 
 
@@ -809,7 +815,7 @@ def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | P
                 h, w = images[0].shape[:2]
                 n = len(images)
             if len(images) != n:
-                raise EpisodeError(f"{out}: a frame has {len(images)} images, the first had {n}")
+                raise EpisodeError(f"{out}: a frame has {counted(len(images), 'image')}, the first had {n}")
             writer.write(np.hstack([img if img.shape[:2] == (h, w) else cv2.resize(img, (w, h)) for img in images]))
     except BaseException:
         writer.discard()
@@ -829,6 +835,13 @@ def write_video(path: str | Path, out: str | Path | None = None, fps: float = 1 
     return out, plot
 
 
+# The LeRobot commands this CLI had: lerobot_format.py, which imports this module, has them now, so that neither
+# module needs the other. Not subcommands (the help lists what this CLI does), only a clearer error than
+# argparse's "invalid choice" for the scripts and habits that still say them.
+MOVED_COMMANDS = {"export-lerobot": "python lerobot_format.py export DIR OUT",
+                  "import-lerobot": "python lerobot_format.py import ROOT OUT"}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Inspect, validate and visualize ALOHA HDF5 episodes.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -843,37 +856,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     video.add_argument("--fps", type=float, default=1 / DT, help="frames per second (default: %(default)s)")
     video.add_argument("--codec", choices=tuple(VIDEO_CODECS), default="h264",
                        help="H.264 plays in every browser; AV1 is smaller (default: %(default)s)")
-    export = commands.add_parser("export-lerobot", help="write the episodes of DIR as a LeRobotDataset v3.0")
-    export.add_argument("dir", metavar="DIR", help="folder of ALOHA HDF5 episodes")
-    export.add_argument("out", metavar="OUT", help="the dataset folder to create (must not exist)")
-    export.add_argument("--fps", type=int, default=round(1 / DT), help="frames per second (default: %(default)s)")
-    export.add_argument("--task", help="the task instruction of every episode (default: the sim task's "
-                                       "description, or the task name recorded in each episode)")
-    export.add_argument("--codec", choices=tuple(VIDEO_CODECS), default="h264",
-                        help="video codec; lerobot reads both (default: %(default)s)")
-    imp = commands.add_parser("import-lerobot", help="write a LeRobotDataset v3.0 as ALOHA HDF5 episodes")
-    imp.add_argument("root", metavar="ROOT", help="the dataset folder (meta/info.json inside)")
-    imp.add_argument("out", metavar="OUT", help="the episode folder to create (must not exist)")
-    imp.add_argument("--image-codec", choices=tuple(IMAGE_CODECS), default="jpeg",
-                     help="how the frames are stored: jpeg, as ALOHA records, or png, lossless and larger "
-                          "(default: %(default)s)")
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in MOVED_COMMANDS:
+        parser.error(f"{argv[0]} has moved: use `{MOVED_COMMANDS[argv[0]]}`")
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
             _info(args.dirs)
         elif args.command == "check":
             return _check(args.dirs)
-        elif args.command == "export-lerobot":
-            from lerobot_format import export_lerobot
-            done = export_lerobot(args.dir, args.out, fps=args.fps, task=args.task, codec=args.codec)
-            skipped = f", skipped {len(done['skipped'])} partial" if done["skipped"] else ""
-            print(f"wrote {args.out}: {done['episodes']} episodes, {done['frames']} frames, cameras "
-                  f"{', '.join(done['cameras'])}{skipped} ({done['seconds']:.1f} s)")
-        elif args.command == "import-lerobot":
-            from lerobot_format import import_lerobot
-            done = import_lerobot(args.root, args.out, image_codec=args.image_codec)
-            print(f"wrote {args.out}: {done['episodes']} episodes, {done['frames']} frames, cameras "
-                  f"{', '.join(done['cameras'])} ({done['seconds']:.1f} s)")
         else:
             mp4, png = write_video(args.file, args.out, args.fps, args.codec)
             print(f"wrote {mp4} and {png}")
@@ -884,6 +875,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # through the module, so the EpisodeError that lerobot_format raises (episodes.EpisodeError) is this one
-    import episodes
-    sys.exit(episodes.main())
+    sys.exit(main())

@@ -1,7 +1,7 @@
 """LeRobotDataset v3.0, where most robot-learning users keep their demonstrations: export and import.
 
-    python episodes.py export-lerobot DIR OUT [--fps 50] [--task TEXT] [--codec h264|av1]
-    python episodes.py import-lerobot ROOT OUT
+    python lerobot_format.py export DIR OUT [--fps 50] [--task TEXT] [--codec h264|av1]
+    python lerobot_format.py import ROOT OUT [--image-codec jpeg|png]
 
 A v3.0 dataset is a folder of a few large files, not one file per episode (lerobot >= 0.4 reads no other):
 
@@ -20,10 +20,12 @@ which lerobot ignores and the import restores: the seeds are what keeps evaluati
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Iterator, Sequence
@@ -36,6 +38,7 @@ from episodes import (
     ACTION_DIM,
     ACTION_NAMES,
     DT,
+    IMAGE_CODECS,
     STATE_DIM,
     STATE_NAMES,
     VIDEO_CODECS,
@@ -43,6 +46,8 @@ from episodes import (
     EpisodeError,
     EpisodeWriter,
     VideoWriter,
+    _reason,
+    counted,
     find_episodes,
     make_readable,
 )
@@ -540,3 +545,44 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
             reader.close()
     return {"episodes": len(episodes), "frames": frames, "cameras": list(cameras), "fps": fps,
             "seconds": time.perf_counter() - start}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Command line
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="ALOHA HDF5 episodes as a LeRobotDataset v3.0, and back.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    export = commands.add_parser("export", help="write the episodes of DIR as a LeRobotDataset v3.0")
+    export.add_argument("dir", metavar="DIR", help="folder of ALOHA HDF5 episodes")
+    export.add_argument("out", metavar="OUT", help="the dataset folder to create (must not exist)")
+    export.add_argument("--fps", type=int, default=round(1 / DT), help="frames per second (default: %(default)s)")
+    export.add_argument("--task", help="the task instruction of every episode (default: the sim task's "
+                                       "description, or the task name recorded in each episode)")
+    export.add_argument("--codec", choices=tuple(VIDEO_CODECS), default="h264",
+                        help="video codec; lerobot reads both (default: %(default)s)")
+    imp = commands.add_parser("import", help="write a LeRobotDataset v3.0 as ALOHA HDF5 episodes")
+    imp.add_argument("root", metavar="ROOT", help="the dataset folder (meta/info.json inside)")
+    imp.add_argument("out", metavar="OUT", help="the episode folder to create (must not exist)")
+    imp.add_argument("--image-codec", choices=tuple(IMAGE_CODECS), default="jpeg",
+                     help="how the frames are stored: jpeg, as ALOHA records, or png, lossless and larger "
+                          "(default: %(default)s)")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "export":
+            done = export_lerobot(args.dir, args.out, fps=args.fps, task=args.task, codec=args.codec)
+            skipped = f", skipped {len(done['skipped'])} partial" if done["skipped"] else ""
+        else:
+            done = import_lerobot(args.root, args.out, image_codec=args.image_codec)
+            skipped = ""
+    except (EpisodeError, OSError) as e:
+        print(f"error: {_reason(e)}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out}: {counted(done['episodes'], 'episode')}, {counted(done['frames'], 'frame')}, "
+          f"{'camera' if len(done['cameras']) == 1 else 'cameras'} {', '.join(done['cameras'])}{skipped} "
+          f"({done['seconds']:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -540,3 +540,31 @@ def test_a_new_recording_removes_the_temporary_files_of_dead_recorders_only(tmp_
     finally:
         alive.kill()
         alive.wait()
+
+
+def test_messages_count_one_in_the_singular(tmp_path, capsys):
+    assert episodes.counted(1, "file") == "1 file" and episodes.counted(0, "file") == "0 files"
+    path = write(tmp_path / "data", make_steps(1))
+    assert episodes.main(["check", str(tmp_path / "data")]) == 0
+    assert "1 file checked, 0 bad" in capsys.readouterr().out
+    assert episodes.main(["check", str(tmp_path / "data"), str(tmp_path / "missing")]) == 1
+    assert "1 file checked, 0 bad, 1 folder missing or empty" in capsys.readouterr().out
+    episodes.main(["info", str(tmp_path / "data")])
+    assert f"{tmp_path / 'data'}: 1 episode, 1 step (" in capsys.readouterr().out
+    with h5py.File(path, "a") as f:
+        f["action"][0, 3] = np.nan
+    [problem] = check_episode(path)
+    assert "action has 1 NaN/inf value (first at t=0" in problem
+    with Episode(path) as ep, pytest.raises(IndexError, match="an episode of 1 step$"):
+        ep.image(CAMERA_NAMES[0], 1)
+
+
+def test_the_lerobot_commands_moved_to_lerobot_formats_cli(tmp_path, capsys):
+    for old, new in (("export-lerobot", "export DIR OUT"), ("import-lerobot", "import ROOT OUT")):
+        with pytest.raises(SystemExit) as e:
+            episodes.main([old, str(tmp_path / "in"), str(tmp_path / "out")])
+        assert e.value.code == 2
+        assert f"{old} has moved: use `python lerobot_format.py {new}`" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        episodes.main(["--help"])
+    assert "lerobot" not in capsys.readouterr().out  # not listed among this CLI's commands

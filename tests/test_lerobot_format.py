@@ -278,21 +278,39 @@ def test_an_export_that_fails_halfway_leaves_nothing(source, tmp_path):
 
 
 def test_the_cli_exports_and_imports(source, tmp_path):
-    def cli(*args):
-        return subprocess.run([sys.executable, "episodes.py", *map(str, args)], cwd=ROOT, capture_output=True,
+    def cli(*args, script="lerobot_format.py"):
+        return subprocess.run([sys.executable, script, *map(str, args)], cwd=ROOT, capture_output=True,
                               text=True, timeout=300)
 
-    result = cli("export-lerobot", source, tmp_path / "ds", "--codec", "av1")
+    result = cli("export", source, tmp_path / "ds", "--codec", "av1")
     assert result.returncode == 0, result.stderr
     assert "3 episodes" in result.stdout and "skipped 1 partial" in result.stdout
     info = json.loads((tmp_path / "ds/meta/info.json").read_text())
     assert info["features"]["observation.images.cam_high"]["info"]["video.codec"] == "av1"
     assert info["features"]["observation.images.cam_high"]["dtype"] == "video"
-    result = cli("import-lerobot", tmp_path / "ds", tmp_path / "back")
+    result = cli("import", tmp_path / "ds", tmp_path / "back", "--image-codec", "png")
     assert result.returncode == 0, result.stderr
     assert len(list((tmp_path / "back").glob("episode_*.hdf5"))) == 3
-    result = cli("import-lerobot", tmp_path / "ds", tmp_path / "back")
+    with Episode(tmp_path / "back/episode_0.hdf5") as ep:
+        assert ep.attrs["image_codec"] == "png"
+    result = cli("import", tmp_path / "ds", tmp_path / "back")
     assert result.returncode == 1 and "already exists" in result.stderr and "Traceback" not in result.stderr
+
+    # the episode CLI no longer has them, and its error says where they went
+    for old, new in (("export-lerobot", "lerobot_format.py export"), ("import-lerobot", "lerobot_format.py import")):
+        result = cli(old, source, tmp_path / "again", script="episodes.py")
+        assert result.returncode == 2 and f"{old} has moved: use `python {new}" in result.stderr, result.stderr
+        assert not (tmp_path / "again").exists()
+
+
+def test_a_one_episode_export_says_episode_not_episodes(source, tmp_path, capsys):
+    import lerobot_format
+
+    assert lerobot_format.main(["export", str(source / "episode_0.hdf5"), str(tmp_path / "ds")]) == 0
+    out = capsys.readouterr().out
+    assert f"1 episode, {LENGTHS[0]} frames, cameras {', '.join(CAMS)} (" in out, out
+    assert lerobot_format.main(["import", str(tmp_path / "ds"), str(tmp_path / "back")]) == 0
+    assert "1 episode, " in capsys.readouterr().out
 
 
 def test_a_dataset_lerobot_itself_wrote_imports(tmp_path):
