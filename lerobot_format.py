@@ -13,9 +13,16 @@ A v3.0 dataset is a folder of a few large files, not one file per episode (lerob
     videos/observation.images.<cam>/chunk-CCC/file-FFF.mp4   many episodes per file, frame i at i / fps
 
 The mapping: observation.state <- qpos, observation.velocity <- qvel, observation.effort <- effort, action =
-the 14 arm targets and the 2 base velocities (16-D), observation.images.<cam> <- each camera. An export also
-keeps each episode's ALOHA attrs (task name, scene seed, parking bounds) as JSON in an extra episodes column,
-which lerobot ignores and the import restores: the seeds are what keeps evaluation off the training scenes.
+the 14 arm targets and the 2 base velocities (16-D), observation.images.<cam> <- each camera. Every export is
+robot_type "mobile_aloha", a static episode too: one robot, whose base's motion (or its zeros) is in the
+action, so lerobot's merge, which wants one robot_type, combines static and mobile exports.
+
+Each episode's ALOHA attrs (sim flag, task name, scene seed, parking bounds) go as JSON in a declared string
+feature, "aloha.attrs", the same on every frame of the episode: lerobot's policies take no input from it (it is
+neither observation.* nor action), and its dataset edits keep it, delete and split included, which rebuild the
+episodes metadata but keep every declared data column. The import restores them, and reads too the episodes
+column "aloha/attrs" where exports before this one kept them. The seeds are what keeps evaluation off the
+training scenes. docs/lerobot.md has the whole mapping and the lerobot versions it was checked against.
 """
 
 from __future__ import annotations
@@ -60,11 +67,25 @@ VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.m
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 TOLERANCE_S = 1e-4                 # how far a decoded frame's time may be from its timestamp (lerobot's default)
-ATTRS_COLUMN = "aloha/attrs"       # the episode's ALOHA HDF5 attrs as JSON
+ATTRS_FEATURE = "aloha.attrs"      # the episode's ALOHA HDF5 attrs as JSON, a string feature on every frame
+ATTRS_COLUMN = "aloha/attrs"       # where exports before ATTRS_FEATURE kept them: a column of the episodes metadata
+ROBOT_TYPE = "mobile_aloha"        # every export's, static or mobile: one robot, its base's motion is in the data
 VECTORS = {"observation.state": ("qpos", STATE_NAMES), "observation.velocity": ("qvel", STATE_NAMES),
            "observation.effort": ("effort", STATE_NAMES), "action": ("action", ACTION_NAMES)}
 INDICES = ("frame_index", "episode_index", "index", "task_index")
-CONVERT_V21 = "python -m lerobot.datasets.v30.convert_dataset_v21_to_v30 --repo-id=<id> --root=<folder>"
+
+def convert_v21_hint(root: Path) -> str:
+    """How lerobot converts the v2.1 dataset at root to v3.0 in place (keeping the original as <name>_old).
+
+    The converter moved in lerobot 0.5.1 from lerobot.datasets.v30 to lerobot.scripts, and lerobot 0.4 takes
+    --root as the folder that holds the dataset (<root>/<repo-id>), 0.5 and later as the dataset itself. Without
+    --push-to-hub=false it uploads the result to the hub.
+    """
+    module = "convert_dataset_v21_to_v30 --repo-id={id} --root={root} --push-to-hub=false"
+    root = root.absolute()  # "." has no name to give as the repo id
+    return (f"lerobot >= 0.5.1: python -m lerobot.scripts.{module.format(id=root.name, root=root)}; lerobot 0.4: "
+            f"python -m lerobot.datasets.v30.{module.format(id=root.name, root=root.parent)}; lerobot 0.5.0: that "
+            f"module with --root={root}")
 
 
 def _pa():
@@ -231,7 +252,8 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
                 columns.update({"frame_index": pa.array(frame, pa.int64()),
                                 "episode_index": pa.array(np.full(T, e), pa.int64()),
                                 "index": pa.array(index + frame, pa.int64()),
-                                "task_index": pa.array(np.full(T, tasks.index(text)), pa.int64())})
+                                "task_index": pa.array(np.full(T, tasks.index(text)), pa.int64()),
+                                ATTRS_FEATURE: pa.array([_json_attrs(attrs)] * T, pa.string())})
                 data_rows.append(pa.table(columns))
                 stats = {key: vector_stats(arrays[key]) for key in VECTORS}
                 stats.update({key: vector_stats(columns[key].to_numpy()[:, None]) for key in ("timestamp", *INDICES)})
@@ -265,7 +287,6 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
                     for name, value in s.items():
                         row[f"stats/{key}/{name}"] = value
                 row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = 0, 0
-                row[ATTRS_COLUMN] = _json_attrs(attrs)
                 episodes.append(row)
                 index += T
         flush_data()
@@ -282,8 +303,8 @@ def export_lerobot(src: str | Path, out: str | Path, fps: int = round(1 / DT), t
                          "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False}}
         features["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
         features.update({key: {"dtype": "int64", "shape": [1], "names": None} for key in INDICES})
-        mobile = any(np.any(a[:, STATE_DIM:]) for a in frames_all["action"])
-        info = {"codebase_version": CODEBASE_VERSION, "robot_type": "mobile_aloha" if mobile else "aloha",
+        features[ATTRS_FEATURE] = {"dtype": "string", "shape": [1], "names": None}
+        info = {"codebase_version": CODEBASE_VERSION, "robot_type": ROBOT_TYPE,
                 "total_episodes": len(episodes), "total_frames": index, "total_tasks": len(tasks),
                 "chunks_size": CHUNKS_SIZE, "data_files_size_in_mb": DATA_FILE_MB,
                 "video_files_size_in_mb": VIDEO_FILE_MB, "fps": fps, "splits": {"train": f"0:{len(episodes)}"},
@@ -325,8 +346,8 @@ def _load_info(root: Path) -> dict:
         raise EpisodeError(f"{path}: no codebase_version; expected {CODEBASE_VERSION}")
     if version.startswith("v2") or version.startswith("v1"):
         raise EpisodeError(f"{path}: codebase_version {version}: this reads LeRobotDataset v3.0 only. Convert it "
-                           f"with lerobot (>= 0.4): {CONVERT_V21} (lerobot converts v2.1; convert older versions "
-                           "to v2.1 first)")
+                           f"with lerobot ({convert_v21_hint(root)}); lerobot converts v2.1, so convert older "
+                           "versions to v2.1 first")
     if not version.startswith("v3"):
         raise EpisodeError(f"{path}: codebase_version {version}: expected {CODEBASE_VERSION}")
     for key in ("fps", "features", "data_path"):
@@ -417,6 +438,19 @@ def _decode_image(value, where: str) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def _parse_attrs(text: str | None, where: str) -> dict:
+    """An episode's ALOHA attrs from their JSON; none ({}) where a dataset (not ours) has none."""
+    if not text:
+        return {}
+    try:
+        attrs = json.loads(text)
+    except ValueError as e:
+        raise EpisodeError(f"{where}: not readable JSON ({e})") from None
+    if not isinstance(attrs, dict):
+        raise EpisodeError(f"{where}: a JSON {type(attrs).__name__}, not an object of attrs")
+    return attrs
+
+
 def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg") -> dict:
     """Write a LeRobotDataset v3.0 as ALOHA HDF5 episodes (episode_0.hdf5 ...) in out, which must not exist.
 
@@ -481,6 +515,7 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
     vec = {key: np.asarray(table.column(key).combine_chunks().flatten()).reshape(len(table), -1)[order]
            for key in VECTORS if key in table.column_names}
     timestamps = np.asarray(table.column("timestamp"))[order]
+    frame_attrs = table.column(ATTRS_FEATURE) if ATTRS_FEATURE in table.column_names else None
     image_columns = {c: table.column(image_key(c)) for c, ft in cameras.items() if ft["dtype"] == "image"}
     readers = {c: _VideoReader(root, info.get("video_path") or "", image_key(c))
                for c, ft in cameras.items() if ft["dtype"] == "video"}
@@ -515,7 +550,12 @@ def import_lerobot(root: str | Path, out: str | Path, image_codec: str = "jpeg")
                 times = row[f"videos/{key}/from_timestamp"] + timestamps[rows].astype(np.float64)
                 streams[cam] = reader.read(int(row[f"videos/{key}/chunk_index"]),
                                            int(row[f"videos/{key}/file_index"]), times)
-            attrs = json.loads(row[ATTRS_COLUMN]) if row.get(ATTRS_COLUMN) else {}
+            if frame_attrs is not None and frame_attrs[int(order[rows[0]])].is_valid:
+                attrs = _parse_attrs(frame_attrs[int(order[rows[0]])].as_py(),
+                                     f"{root / 'data'}: {ATTRS_FEATURE} of row {lo}")
+            else:
+                attrs = _parse_attrs(row.get(ATTRS_COLUMN), f"{episode_files[0].parent.parent}: {ATTRS_COLUMN} of "
+                                                            f"episode {e}")
             sim = bool(attrs.pop("sim", False))
             for key in ("compress", "image_codec"):
                 attrs.pop(key, None)

@@ -13,6 +13,7 @@ import cv2
 import h5py
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
@@ -79,7 +80,9 @@ def test_info_declares_what_the_parquet_files_hold(dataset):
     assert set(schema.names) == {k for k, ft in features.items() if ft["dtype"] != "video"}
     for key in schema.names:
         ft, typ = features[key], schema.field(key).type
-        if ft["shape"] == [1]:  # a plain scalar column, not a list of one
+        if ft["dtype"] == "string":
+            assert typ == pa.string() and ft["shape"] == [1], key
+        elif ft["shape"] == [1]:  # a plain scalar column, not a list of one
             assert typ == pa.from_numpy_dtype(np.dtype(ft["dtype"])), key
         else:
             assert pa.types.is_fixed_size_list(typ) and typ.list_size == ft["shape"][0], key
@@ -237,8 +240,13 @@ def test_bad_datasets_get_errors_naming_the_file_and_field_and_leave_nothing(dat
     (v21 / "meta").mkdir(parents=True)
     (v21 / "meta/info.json").write_text(json.dumps({"codebase_version": "v2.1", "fps": 50, "features": {}}))
     (v21 / "meta/episodes.jsonl").write_text('{"episode_index": 0, "tasks": ["x"], "length": 3}\n')
-    with pytest.raises(EpisodeError, match=r"info.json: codebase_version v2.1.*convert_dataset_v21_to_v30"):
+    with pytest.raises(EpisodeError, match=r"info.json: codebase_version v2.1.*convert_dataset_v21_to_v30") as e:
         import_lerobot(v21, tmp_path / "out")
+    # lerobot moved the converter in 0.5.1, and 0.4 takes --root as the folder the dataset is in
+    assert f"python -m lerobot.scripts.convert_dataset_v21_to_v30 --repo-id=v21 --root={v21} " in str(e.value)
+    assert (f"python -m lerobot.datasets.v30.convert_dataset_v21_to_v30 --repo-id=v21 --root={tmp_path} "
+            in str(e.value))
+    assert str(e.value).count("--push-to-hub=false") == 2  # a local dataset: not uploaded to the hub
     assert_nothing_written(tmp_path, "out")
 
     no_video = tmp_path / "no_video"
@@ -393,3 +401,96 @@ def test_variable_length_list_columns_read_and_broken_metadata_is_named(dataset,
         with pytest.raises(EpisodeError, match=match):
             import_lerobot(ds, tmp_path / "out")
         assert_nothing_written(tmp_path, "out")
+
+
+def test_a_static_and_a_mobile_export_are_one_robot_type_so_lerobot_merges_them(source, tmp_path):
+    """lerobot's merge wants one robot_type (and the same features): a static episode (base action zeros) is the
+    same robot as a mobile one, its base's stillness is in the data."""
+    static = tmp_path / "static"
+    shutil.copytree(source, static)
+    for path in static.glob("*.hdf5"):
+        with h5py.File(path, "a") as f:
+            f["base_action"][...] = 0
+    export_lerobot(source, tmp_path / "mobile_ds")
+    export_lerobot(static, tmp_path / "static_ds")
+    mobile_info, static_info = (json.loads((tmp_path / f"{n}_ds/meta/info.json").read_text())
+                                for n in ("mobile", "static"))
+    assert mobile_info["robot_type"] == static_info["robot_type"] == "mobile_aloha"
+    assert mobile_info["features"] == static_info["features"]
+    # and the import takes a dataset of any robot_type
+    info = json.loads((tmp_path / "static_ds/meta/info.json").read_text())
+    (tmp_path / "static_ds/meta/info.json").write_text(json.dumps({**info, "robot_type": "some_other_arm"}))
+    assert import_lerobot(tmp_path / "static_ds", tmp_path / "back")["episodes"] == 3
+
+
+# What lerobot's delete_episodes and split_dataset write in meta/episodes (lerobot 0.4.2 to 0.6: the row is rebuilt
+# from these, every other column is dropped); the data files keep every feature info.json declares.
+LEROBOT_EPISODE_COLUMNS = ("episode_index", "tasks", "length", "dataset_from_index", "dataset_to_index")
+LEROBOT_EPISODE_PREFIXES = ("data/", "videos/", "meta/episodes/", "stats/")
+
+
+def test_the_seeds_are_a_declared_feature_so_lerobots_episode_edits_keep_them(dataset, tmp_path):
+    info = json.loads((dataset / "meta/info.json").read_text())
+    assert info["features"]["aloha.attrs"] == {"dtype": "string", "shape": [1], "names": None}
+    data = pa.concat_tables([pq.read_table(f) for f in sorted((dataset / "data").glob("*/*.parquet"))])
+    attrs = data.column("aloha.attrs").to_pylist()
+    start = 0
+    for e, T in enumerate(LENGTHS):  # one value per episode, on each of its frames
+        assert {json.loads(a)["seed"] for a in attrs[start:start + T]} == {40 + e}
+        start += T
+    # nothing we need is in an episodes column lerobot drops
+    path = dataset / "meta/episodes/chunk-000/file-000.parquet"
+    episodes = pq.read_table(path)
+    assert all(c in LEROBOT_EPISODE_COLUMNS or c.startswith(LEROBOT_EPISODE_PREFIXES) for c in episodes.column_names)
+
+    # lerobot's delete of episode 1: its rows go, the rest are renumbered, the episodes rows rebuilt
+    edited = tmp_path / "edited"
+    shutil.copytree(dataset, edited, ignore=shutil.ignore_patterns("videos"))
+    kept = pc.invert(pc.equal(data.column("episode_index"), 1))
+    rows = data.filter(kept)
+    rows = rows.set_column(rows.schema.get_field_index("index"), "index", pa.array(range(len(rows)), pa.int64()))
+    episode = rows.column("episode_index").to_numpy()
+    rows = rows.set_column(rows.schema.get_field_index("episode_index"), "episode_index",
+                           pa.array(np.where(episode == 2, 1, episode), pa.int64()))
+    pq.write_table(rows, next((edited / "data").glob("*/*.parquet")))
+    old = episodes.to_pylist()
+    new = []
+    for e, src in enumerate((old[0], old[2])):
+        start = LENGTHS[0] if e else 0
+        row = {c: src[c] for c in src if c in LEROBOT_EPISODE_COLUMNS or c.startswith(LEROBOT_EPISODE_PREFIXES)}
+        new.append({**row, "episode_index": e, "dataset_from_index": start, "dataset_to_index": start + src["length"]})
+    pq.write_table(pa.Table.from_pylist(new), edited / "meta/episodes/chunk-000/file-000.parquet")
+    shutil.copytree(dataset / "videos", edited / "videos")  # the same frames at the same times: kept as they are
+    import_lerobot(edited, tmp_path / "back")
+    for e, seed in enumerate((40, 42)):
+        with Episode(tmp_path / f"back/episode_{e}.hdf5") as ep:
+            assert (ep.attrs["seed"], ep.attrs["task"], ep.sim) == (seed, "open_drawer", True)
+            np.testing.assert_allclose(ep.attrs["park_error"], [0.02, 0.04, 0.06])
+
+
+def test_an_export_that_kept_the_attrs_in_the_episodes_metadata_still_imports_them(dataset, tmp_path):
+    """Exports before the aloha.attrs feature wrote them in an episodes column, "aloha/attrs"."""
+    old = tmp_path / "old"
+    shutil.copytree(dataset, old)
+    info = json.loads((old / "meta/info.json").read_text())
+    del info["features"]["aloha.attrs"]
+    (old / "meta/info.json").write_text(json.dumps(info))
+    path = next((old / "data").glob("*/*.parquet"))
+    data = pq.read_table(path)
+    attrs = data.column("aloha.attrs").to_pylist()
+    pq.write_table(data.drop_columns(["aloha.attrs"]), path)
+    episodes_path = old / "meta/episodes/chunk-000/file-000.parquet"
+    episodes = pq.read_table(episodes_path)
+    firsts = [attrs[row["dataset_from_index"]] for row in episodes.to_pylist()]
+    pq.write_table(episodes.append_column("aloha/attrs", pa.array(firsts, pa.string())), episodes_path)
+    import_lerobot(old, tmp_path / "back")
+    for e in range(3):
+        with Episode(tmp_path / f"back/episode_{e}.hdf5") as ep:
+            assert (ep.attrs["seed"], ep.sim) == (40 + e, True)
+
+    episodes = pq.read_table(episodes_path)
+    pq.write_table(episodes.set_column(episodes.schema.get_field_index("aloha/attrs"), "aloha/attrs",
+                                       pa.array(["{not json"] * 3, pa.string())), episodes_path)
+    with pytest.raises(EpisodeError, match=r"aloha/attrs of episode 0: not readable JSON"):
+        import_lerobot(old, tmp_path / "out")
+    assert_nothing_written(tmp_path, "out")
