@@ -239,6 +239,7 @@ class EpisodeWriter:
             self._file.close()
             with open(self._tmp, "rb+") as fh:  # data on disk before the name points at it
                 os.fsync(fh.fileno())
+            make_readable(self._tmp)  # mkstemp made it owner-only; an episode gets the mode of every other output
             self.path = _publish(self._tmp, self.out_dir)
             self._tmp.unlink(missing_ok=True)
         except BaseException:

@@ -542,6 +542,26 @@ def test_a_new_recording_removes_the_temporary_files_of_dead_recorders_only(tmp_
         alive.wait()
 
 
+@pytest.mark.parametrize("hard_links", [True, False])
+def test_an_episode_file_gets_the_mode_the_umask_gives_like_every_other_output(tmp_path, monkeypatch, hard_links):
+    """The temporary file comes from mkstemp, which makes it owner-only (0600); the published episode is
+    0666 less the umask, as a plain open() gives, so another user of the machine (a trainer) can read it."""
+    def no_link(src, dst):
+        raise PermissionError(1, "Operation not permitted")
+
+    if not hard_links:  # published by replacing a placeholder, not by a link: the same mode
+        monkeypatch.setattr(episodes.os, "link", no_link)
+    old = os.umask(0o022)
+    try:
+        path = write(tmp_path / "shared", make_steps(2))
+        os.umask(0o077)
+        private = write(tmp_path / "private", make_steps(2))
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
+    assert private.stat().st_mode & 0o777 == 0o600  # the umask's choice, not a fixed mode
+
+
 def test_messages_count_one_in_the_singular(tmp_path, capsys):
     assert episodes.counted(1, "file") == "1 file" and episodes.counted(0, "file") == "0 files"
     path = write(tmp_path / "data", make_steps(1))
