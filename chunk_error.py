@@ -40,10 +40,10 @@ GROUPS = {"arms": slice(0, 14), "left arm": slice(0, 6), "right arm": slice(7, 1
 @dataclass
 class Config:
     ckpts: list[str]                      # checkpoints (cotrain.py's policy_best.ckpt or policy_last.ckpt)
-    data: list[str] | None = None         # the mobile episode folders; None: each checkpoint's training --mobile
+    data: list[str] | None = None         # the mobile episode folders; unset: each checkpoint's training --mobile
     every: int = 25                       # a query every this many steps of each validation episode
     start: int = 0                        # first step queried in each episode
-    stop: int | None = None               # query only steps below this one (the reach and grasp: 0 150); None: all
+    stop: int | None = None               # query only steps below this one (the reach and grasp: 0 150); unset: all
     out: str | None = None                # write the errors as JSON to this file
 
 

@@ -10,7 +10,10 @@ A config dataclass documents each field with a trailing comment, continued on co
 
 `add_field(parser, Config, "steps")` adds `--steps` with that default and that comment as its help, and a
 field without a comment is an error when the parser is built, so no setting ships unexplained.
-`save_config` writes a run's whole configuration next to its results, so a run folder says how it was made.
+`save_config` writes a run's whole configuration next to its results, so a run folder says how it was made;
+`provenance` adds what ran it (the git commit, the package versions, the command). `at_least` and `within` are
+flag types that refuse a bad count or size when the command line is read, with argparse's one-line error.
+`refuse_overwrite` is how every tool declines to replace earlier outputs unless told to.
 """
 
 from __future__ import annotations
@@ -22,6 +25,10 @@ import inspect
 import io
 import json
 import os
+import platform
+import shlex
+import subprocess
+import sys
 import tempfile
 import textwrap
 import tokenize
@@ -92,6 +99,50 @@ class _StoreTuple(argparse.Action):
         setattr(namespace, self.dest, tuple(values))
 
 
+def at_least(low: float, kind: type = int) -> Any:
+    """A flag type: `kind` (int or float) no smaller than `low`, else argparse's one-line usage error."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'}, "
+                                             f"got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low:g}, got {text}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def within(low: float, high: float, kind: type = float, low_open: bool = False) -> Any:
+    """A flag type: a number in [low, high] ((low, high] with low_open), else argparse's one-line usage error."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not (low < value if low_open else low <= value) or value > high:
+            raise argparse.ArgumentTypeError(f"must be within {'(' if low_open else '['}{low:g}, {high:g}], "
+                                             f"got {text}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def count(n: int, thing: str, plural: str | None = None) -> str:
+    """'1 episode', '2 episodes': a count with its noun agreeing."""
+    return f"{n} {thing if n == 1 else plural or thing + 's'}"
+
+
+def shown(value: Any) -> str:
+    """A value as a user types it on the command line: 120 160 for a pair, not (120, 160)."""
+    if isinstance(value, (tuple, list)):
+        return " ".join(shown(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
 def _field_default(f: dataclasses.Field) -> Any:
     if f.default is not dataclasses.MISSING:
         return f.default
@@ -149,8 +200,11 @@ def add_field(parser: argparse._ActionsContainer, cls: type, name: str, *flags: 
         if not text:
             raise TypeError(f"{cls.__name__}.{name} has no comment to be its --help: add '# ...' after the field")
         text = text.replace("%", "%%")  # argparse formats help with %
-        shown = default is not None and default is not False and default not in ((), [])
-        kwargs["help"] = text + (" (default: %(default)s)" if shown and not overrides.get("required") else "")
+        given = overrides.get("default", default)
+        visible = given is not None and given is not False and given not in ((), [])
+        if visible and not overrides.get("required"):
+            text += f" (default: {shown(given)})".replace("%", "%%")
+        kwargs["help"] = text
     kwargs.update(overrides)
     return parser.add_argument(*(flags or ["--" + name.replace("_", "-")]), **kwargs)
 
@@ -161,15 +215,57 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"config.json cannot hold {type(value).__name__} {value!r}")
 
 
-def save_config(cfg: Any, out_dir: str | os.PathLike) -> Path:
+def git_commit(where: str | os.PathLike | None = None) -> str | None:
+    """The commit of the project's checkout (with "-dirty" when files differ from it), or None outside git."""
+    where = Path(where or Path(__file__).parent)
+    try:
+        run = functools.partial(subprocess.run, cwd=where, capture_output=True, text=True, timeout=10)
+        head = run(["git", "rev-parse", "HEAD"])
+        if head.returncode != 0:
+            return None
+        dirty = run(["git", "status", "--porcelain", "--untracked-files=no"]).stdout.strip()
+        return head.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+PACKAGES = ("numpy", "torch", "opencv-python-headless", "h5py", "pybullet", "pyserial", "python-can", "av")
+
+
+def provenance(argv: list[str] | None = None) -> dict[str, Any]:
+    """What ran a command: the git commit, Python and the package versions, and the command line as typed."""
+    from importlib import metadata
+
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    args = sys.argv[1:] if argv is None else list(argv)
+    return {"git_commit": git_commit(), "python": platform.python_version(), "packages": versions,
+            "command": shlex.join([Path(sys.argv[0]).name, *args])}
+
+
+def refuse_overwrite(found: list[Path], how: str = "--overwrite") -> None:
+    """Raise FileExistsError naming the earlier outputs a command would replace (nothing when there are none)."""
+    if found:
+        names = ", ".join(str(p) for p in found[:4]) + (f" and {len(found) - 4} more" if len(found) > 4 else "")
+        raise FileExistsError(f"would replace {names}: pass {how} to replace, or choose another output folder")
+
+
+def save_config(cfg: Any, out_dir: str | os.PathLike, extra: dict[str, Any] | None = None,
+                name: str = "config.json") -> Path:
     """Write the dataclass `cfg` to out_dir/config.json (tuples as lists, paths as text) and return its path.
 
-    A temporary file renamed into place: a crash never leaves a half-written config.json.
+    `extra` adds keys beside the fields (the resolved values and provenance of a run). A temporary file renamed
+    into place: a crash never leaves a half-written config.json.
     """
-    path = Path(out_dir) / "config.json"
-    text = json.dumps(dataclasses.asdict(cfg), indent=2, sort_keys=True, default=_jsonable) + "\n"
-    fd, name = tempfile.mkstemp(prefix=".config.", suffix=".json.tmp", dir=path.parent)  # one per writer
-    tmp = Path(name)
+    path = Path(out_dir) / name
+    record = {**dataclasses.asdict(cfg), **(extra or {})}
+    text = json.dumps(record, indent=2, sort_keys=True, default=_jsonable) + "\n"
+    fd, tmp_name = tempfile.mkstemp(prefix=".config.", suffix=".json.tmp", dir=path.parent)  # one per writer
+    tmp = Path(tmp_name)
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)

@@ -25,7 +25,10 @@ import functools
 import json
 import math
 import os
+import shlex
+import signal
 import sys
+import threading
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -83,7 +86,7 @@ class TrainConfig:
     image_size: tuple[int, int] | None = None  # policy input (H, W); default: the mobile data's size
     cameras: list[str] | None = None  # cameras the policy sees, in this order; default: all of the mobile data's
     augment: bool | None = None     # random 95% crop, rotation within 5 degrees and colour jitter, shared by all
-                                    # cameras; None: the policy's habit (Diffusion yes, as the paper; ACT no)
+                                    # cameras; unset: the policy's habit (Diffusion yes, as the paper; ACT no)
     qpos_noise: float = 0.0         # std of Gaussian noise on the training qpos input (rad; grippers 0..1)
     base_smoothing: int = 5         # window (odd) of the moving average over real episodes' measured base velocity
                                     # before it becomes a label and enters the stats (1: off); sim labels untouched
@@ -97,7 +100,9 @@ class TrainConfig:
                                     # computes it natively (a CUDA GPU with bf16, a CPU with AVX512-BF16 or AMX)
     seed: int = 0                   # seeds the split, the samples, the weights and dropout
     out: str = "runs/act"           # run folder: checkpoints, log.jsonl, curves.png, config.json
-    resume: bool = False            # continue from <out>/policy_last.ckpt
+    resume: bool = False            # continue from <out>/policy_last.ckpt (to --steps, which must be beyond its step)
+    overwrite: bool = False         # replace an earlier run's checkpoints and log in --out (without it or --resume,
+                                    # a run folder that holds them is refused)
 
 
 class CheckpointError(ValueError):
@@ -118,6 +123,7 @@ class EpisodeSet:
         check_smoothing(base_smoothing)
         self.paths, self.partial = [], []
         self.qpos, self.action, self.seeds, self.tasks, self.park_errors = [], [], [], [], []
+        self.codecs: set[str] = set()  # how the frames are stored: raw, jpeg or png
         for path in find_episodes(dirs):
             with Episode(path) as ep:
                 if ep.attrs.get("partial"):  # cut short by a hardware fault (teleop.py): not a demonstration
@@ -136,6 +142,7 @@ class EpisodeSet:
                     action[:, 14:] = smooth_base(action[:, 14:], base_smoothing)
                 self.action.append(action)
                 self.seeds.append(ep.attrs.get("seed"))
+                self.codecs.add(str(ep.attrs.get("image_codec", "jpeg")) if ep.compressed else "raw")
                 self.tasks.append(ep.attrs.get("task"))
                 # sim, mobile task: how far off square the expert's arms started reaching, at most: its
                 # parking-error bound, widened by the push off its stop where there was one
@@ -143,7 +150,7 @@ class EpisodeSet:
                 self.park_errors.append(None if bound is None else
                                         tuple(float(b) + float(p) for b, p in zip(bound, push, strict=True)))
         if self.partial:
-            print(f"skipping {len(self.partial)} partial episodes (cut short by a fault): "
+            print(f"skipping {cli.count(len(self.partial), 'partial episode')} (cut short by a fault): "
                   + ", ".join(str(p) for p in self.partial), file=sys.stderr)
         if not self.paths:
             raise EpisodeError(f"{', '.join(map(str, dirs))}: every episode is partial; nothing to train on")
@@ -468,7 +475,20 @@ def load_policy(path: str | Path, device: str = "cpu", precision: str = "fp32") 
 # ----------------------------------------------------------------------------------------------------------------
 # Training
 
+DEVICES = ("auto", "cpu", "cuda", "mps")
+
+
+def check_device(name: str) -> None:
+    """Refuse, in one line, a device this machine's torch cannot use."""
+    if name == "cuda" and not torch.cuda.is_available():
+        why = "built without CUDA" if torch.version.cuda is None else "no CUDA GPU is visible"
+        raise ValueError(f"--device cuda: this torch ({torch.__version__}) is {why}; use --device cpu or auto")
+    if name == "mps" and not torch.backends.mps.is_available():
+        raise ValueError("--device mps: Apple's Metal is not available here; use --device cpu or auto")
+
+
 def pick_device(name: str) -> torch.device:
+    check_device(name)
     if name == "auto":
         if torch.cuda.is_available():
             return torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
@@ -576,6 +596,8 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         raise ValueError(f"--epochs must be 0 (use --steps) or positive, got {cfg.epochs}")
     if cfg.static_range not in STATIC_RANGES:
         raise ValueError(f"--static-range must be one of {list(STATIC_RANGES)}, got {cfg.static_range!r}")
+    if not cfg.resume and not cfg.overwrite:  # before any data is read: a slip costs a second, not a lost run
+        cli.refuse_overwrite(earlier_outputs(out), "--resume to continue that run, or --overwrite")
 
     bf16 = use_bf16(cfg.precision, device)
     resume = read_checkpoint(out / "policy_last.ckpt", cfg.policy) if cfg.resume else None
@@ -643,6 +665,10 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             drawn += int(static.lengths.sum())
         cfg = dataclasses.replace(cfg, steps=steps_for_epochs(cfg.epochs, drawn, per_step))
     total = cfg.pretrain_steps + cfg.steps
+    if resume and step >= total:
+        raise ValueError(f"--resume: {out / 'policy_last.ckpt'} has trained {step} steps, and --steps {cfg.steps}"
+                         + (f" after --pretrain-steps {cfg.pretrain_steps}" if cfg.pretrain_steps else "")
+                         + f" ends at {total}: to train on, pass a --steps that ends beyond {step}")
 
     if cfg.pretrain_steps and static is None:
         raise ValueError("--pretrain-steps needs --static data")
@@ -660,7 +686,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
                         action_norm, clip_targets)
     loader = DataLoader(train_set, batch_size=B, sampler=StepSampler(step, total, B, rank, world),
                         num_workers=cfg.workers, prefetch_factor=4 if cfg.workers else None,
-                        pin_memory=device.type == "cuda",
+                        pin_memory=device.type == "cuda", worker_init_fn=ignore_interrupts,
                         generator=torch.Generator().manual_seed(cfg.seed))  # leaves the global RNG to dropout
     val_set = Mixture(Pool(mobile, val_eps), None, stats, model_cfg.chunk_size, image_size, cfg.seed + 1, 0.0,
                       action_norm=action_norm) \
@@ -678,6 +704,13 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         model.train()
         return float(np.mean(losses))
 
+    # what runs, every default resolved: the config.json and checkpoint record these, not what was asked
+    model_fields = {k: getattr(model_cfg, k, None) for k in ("lr", "lr_backbone", "backbone_norm", "backbone_width",
+                                                              "dec_layers", "prediction", "shared_backbone")}
+    ran = dataclasses.replace(cfg, batch_size=B, image_size=tuple(image_size), cameras=list(mobile.cameras),
+                              augment=augment, precision="bf16" if bf16 else "fp32", device=str(device),
+                              **model_fields)
+
     def checkpoint(name: str) -> None:
         save_checkpoint(out / name, {
             "kind": cfg.policy, "config": dataclasses.asdict(model_cfg), "model": model.state_dict(),
@@ -686,14 +719,17 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             "task": next((t for t in mobile.tasks if t), None),
             "data_seeds": sorted({int(s) for s in mobile.seeds if s is not None}),
             "park_error": list(park_bound) if park_bound else None,
-            "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()},
+            "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(ran).items()},
             "step": step, "best_val": best, "optimizer": optimizer.state_dict(), "rng": torch.get_rng_state(),
             **({"cuda_rng": torch.cuda.get_rng_state(device)} if device.type == "cuda" else {}),
         })
 
     if master:
         out.mkdir(parents=True, exist_ok=True)
-        cli.save_config(cfg, out)  # the run's whole configuration; a resumed run's replaces the first one's
+        # the run's whole configuration as it ran; a resumed run's replaces the first one's
+        cli.save_config(ran, out, {"model": dataclasses.asdict(model_cfg), "data": data_record(mobile, static),
+                                   "world_size": world, "resumed_from_step": step if resume else None,
+                                   "provenance": cli.provenance()})
         print(f"{len(mobile)} mobile episodes ({len(train_eps)} train, {len(val_eps)} val)"
               + (f", {len(static)} static episodes, static prob {cfg.static_prob}" if static else ", no co-training")
               + f"; cameras {list(mobile.cameras)} at {image_size[0]}x{image_size[1]}; {cfg.policy} "
@@ -709,6 +745,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     bar = tqdm(total=total, initial=step, desc=out.name, disable=not master, dynamic_ncols=True)
     t_last, n_last = time.perf_counter(), step
     logf = open(out / "log.jsonl", "w") if master else None  # rewritten up to the resumed step
+    stop = StopOnInterrupt(enabled=world == 1)  # DDP: torchrun handles Ctrl-C for all its processes
     try:
         for r in log if master else ():
             logf.write(json.dumps(r) + "\n")
@@ -746,6 +783,10 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             log.append(row)
             logf.write(json.dumps(row) + "\n")
             logf.flush()
+            if stop.requested:  # Ctrl-C: this step is whole, so it is the one to resume from
+                if step % cfg.val_every:
+                    checkpoint("policy_last.ckpt")
+                raise TrainingInterrupted(step, total, out / "policy_last.ckpt")
         if master and hasattr(model, "set_index"):  # VINN: the retrieval index and its k, from the final encoders
             model_cfg = build_retrieval(model, mobile, train_eps, val_eps, stats, image_size, device)
             checkpoint("policy_last.ckpt")
@@ -753,10 +794,63 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         if master:
             plot_curves(log, out / "curves.png")
     finally:
+        stop.restore()
         bar.close()
         if logf:
             logf.close()
     return {"best_val": best, "step": step, "out": str(out)}
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Training stopped by Ctrl-C after a whole step, its checkpoint saved for --resume."""
+
+    def __init__(self, step: int, total: int, ckpt: Path):
+        super().__init__(step, total, ckpt)
+        self.step, self.total, self.ckpt = step, total, ckpt
+
+
+class StopOnInterrupt:
+    """While training, the first Ctrl-C asks the loop to stop once the step in progress is done and saved (a
+    KeyboardInterrupt mid-step would leave the weights half-updated); a second one stops at once."""
+
+    def __init__(self, enabled: bool = True):
+        self.requested, self._previous = False, None
+        if enabled and threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        tqdm.write("stopping after this step to save policy_last.ckpt (Ctrl-C again: stop now, unsaved)",
+                   file=sys.stderr)
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
+def ignore_interrupts(_worker_id: int) -> None:
+    """A data-loading worker leaves Ctrl-C to the training process, which stops cleanly; a worker killed by it
+    would end the run with the loader's error instead."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+RUN_OUTPUTS = ("policy_last.ckpt", "policy_best.ckpt", "log.jsonl")  # what a new run in the folder would replace
+
+
+def earlier_outputs(out: Path) -> list[Path]:
+    return [out / name for name in RUN_OUTPUTS if (out / name).exists()]
+
+
+def data_record(mobile: "EpisodeSet", static: "EpisodeSet | None") -> dict:
+    """What the run was trained on, as read from the episode files (a run folder then says it without them)."""
+    def one(data: "EpisodeSet") -> dict:
+        return {"episodes": len(data), "steps": int(data.lengths.sum()), "tasks": sorted({t for t in data.tasks if t}),
+                "cameras": list(data.cameras), "image_size": list(mobile_image_size(data)),
+                "codecs": sorted(data.codecs), "park_error": sorted({tuple(b) for b in data.park_errors if b})}
+    return {"mobile": one(mobile), "static": one(static) if static is not None else None}
 
 
 @torch.no_grad()
@@ -819,43 +913,48 @@ def mobile_image_size(data: EpisodeSet) -> tuple[int, int]:
 # Command line
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line: one flag per TrainConfig field, its default and help from the dataclass."""
+    """The command line: one flag per TrainConfig field, its default and help from the dataclass; counts, sizes and
+    rates checked as they are read."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add = functools.partial(cli.add_field, p, TrainConfig)
+    count, positive = cli.at_least(0), cli.at_least(1)
     add("mobile", required=True, metavar="DIR")
     add("static", nargs="*", metavar="DIR")
-    add("static_prob")
-    add("pretrain_steps")
+    add("static_prob", type=cli.within(0.0, 1.0))
+    add("pretrain_steps", type=count)
     add("policy", choices=list(POLICIES))
     add("preset")
-    add("steps")
-    add("batch_size")
-    add("lr")
-    add("lr_backbone")
+    add("steps", type=positive)
+    add("epochs", type=cli.at_least(0.0, float))
+    add("batch_size", type=positive)
+    add("lr", type=cli.within(0.0, math.inf, low_open=True))
+    add("lr_backbone", type=cli.at_least(0.0, float))
     add("lr_schedule", choices=["constant", "cosine"])
-    add("warmup_steps")
+    add("warmup_steps", type=count)
     add("shared_backbone")
     add("backbone_norm", choices=BACKBONE_NORMS)
-    add("backbone_width", metavar="CHANNELS")
-    add("dec_layers", metavar="N")
+    add("backbone_width", metavar="CHANNELS", type=positive)
+    add("dec_layers", metavar="N", type=positive)
     add("prediction", choices=list(PREDICTIONS))
     add("static_range", choices=list(STATIC_RANGES))
-    add("image_size", metavar=("H", "W"))
+    add("image_size", metavar=("H", "W"), type=positive)
     add("cameras", metavar="CAM")
     add("augment")
-    add("qpos_noise")
-    add("base_smoothing")
-    add("train_ratio")
-    add("val_every")
-    add("val_batches")
+    add("qpos_noise", type=cli.at_least(0.0, float))
+    add("base_smoothing", type=positive)
+    add("train_ratio", type=cli.within(0.0, 1.0, low_open=True))
+    add("val_every", type=positive)
+    add("val_batches", type=positive)
     add("backbone_weights", metavar="PATH")
-    add("workers")
-    add("device")
+    add("workers", type=count)
+    add("device", choices=DEVICES)
     add("precision", choices=PRECISIONS)
     p.add_argument("--bf16", dest="precision", action="store_const", const="bf16", help="the same as --precision bf16")
     add("seed")
     add("out")
-    add("resume")
+    resume = p.add_mutually_exclusive_group()
+    cli.add_field(resume, TrainConfig, "resume")
+    cli.add_field(resume, TrainConfig, "overwrite")
     return p
 
 
@@ -864,18 +963,33 @@ def parse_args(argv: list[str] | None = None) -> TrainConfig:
     args = p.parse_args(argv)
     try:
         check_smoothing(args.base_smoothing)
+        check_device(args.device)
     except ValueError as e:
         p.error(str(e))
     return TrainConfig(**vars(args))
 
 
+def resume_command(argv: list[str]) -> str:
+    """The command line that continues an interrupted run: the same flags, with --resume for --overwrite."""
+    args = [a for a in argv if a != "--overwrite"]
+    return shlex.join(["python", "cotrain.py", *args, *([] if "--resume" in args else ["--resume"])])
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     cfg = parse_args(argv)
     try:
         summary = train(cfg)
-    except (EpisodeError, CheckpointError, ValueError) as e:
+    except (EpisodeError, CheckpointError, ValueError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except TrainingInterrupted as e:
+        print(f"interrupted at step {e.step} of {e.total}: {e.ckpt} saved; continue with: {resume_command(argv)}",
+              file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("interrupted before a step was saved", file=sys.stderr)
+        return 130
     if "RANK" not in os.environ or os.environ["RANK"] == "0":
         best = (f"best validation loss {summary['best_val']:.4f}" if math.isfinite(summary["best_val"])
                 else "no validation episodes")

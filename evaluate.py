@@ -7,8 +7,8 @@ the last k-d base actions of each chunk, because the base follows velocity comma
 scene seeds that no training episode used. A sub-task's success rate is #success / #attempts, where the
 attempts are the successes of the sub-task before it, so the whole-task rate is the product of the rates.
 
-    python evaluate.py --ckpt runs/NAME/policy_best.ckpt --sim --task mobile_handover --trials 50
-    python evaluate.py --ckpt runs/NAME/policy_best.ckpt --sim --task mobile_handover --temporal-ensemble --base-delay 5
+    python evaluate.py --ckpt runs/NAME/policy_last.ckpt --sim --task mobile_handover --trials 50
+    python evaluate.py --ckpt runs/NAME/policy_last.ckpt --sim --task mobile_handover --temporal-ensemble --base-delay 5
     python evaluate.py --sim --task mobile_handover --replay data/mobile_handover/episode_0.hdf5 --trials 20
 
 Results go to --out (default: <checkpoint folder>/eval_<task>): results.json (settings, per-trial records,
@@ -21,7 +21,7 @@ sub-tasks (--stages, in order) were done. Base commands go to the Tracer when th
 a CAN channel; a hardware fault stops the base, holds the arms and ends the evaluation with the trials so far.
 There the policy runs in a worker thread, off the 50 Hz loop (BackgroundQueries; --blocking-queries not).
 
-    python evaluate.py --ckpt runs/NAME/policy_best.ckpt --robot --task wipe_wine --stages grasp wipe place \
+    python evaluate.py --ckpt runs/NAME/policy_last.ckpt --robot --task wipe_wine --stages grasp wipe place \
         --trials 20 --base-delay 5 --config robot.json
 """
 
@@ -34,7 +34,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -54,25 +54,28 @@ class Config:
     ckpt: str | None = None                 # checkpoint to evaluate (cotrain.py's policy_best.ckpt or policy_last.ckpt)
     sim: bool = False                       # evaluate in the PyBullet sim
     robot: bool = False                     # evaluate on the real robot, judged by the operator
-    config: str | None = None               # robot: configuration file (robot.py); None: robot.json if present
-    stages: list[str] | None = None         # robot: the sub-tasks, in order, that the operator judges; None: the
+    config: str | None = None               # robot: configuration file (robot.py); unset: robot.json if present
+    stages: list[str] | None = None         # robot: the sub-tasks, in order, that the operator judges; unset: the
                                             # whole task as one
-    task: str = "transfer_cube"             # task to evaluate on (a key of sim_env.TASKS)
+    task: str | None = None                 # task to evaluate on (a key of sim_env.TASKS); unset: the one the
+                                            # checkpoint was trained on, or the replayed episode's
     trials: int = 50                        # rollouts (the paper: 20 per task)
-    query_every: int | None = None          # q: steps between policy queries; None: the chunk size k minus the base
+    query_every: int | None = None          # q: steps between policy queries; unset: the chunk size k minus the base
                                             # delay d (each chunk open loop)
     temporal_ensemble: bool = False         # query every step and average all predictions for the step
     ensemble_m: float = 0.01                # temporal ensembling weights exp(-m * i), i = 0 for the oldest prediction
-    base_delay: int | None = None           # d: base actions are taken d steps ahead in the chunk; None: the
+    base_delay: int | None = None           # d: base actions are taken d steps ahead in the chunk; unset: the
                                             # measured lag of the sim's base for a mobile task (sim_env.BASE_DELAY),
                                             # 0 for a static one, robot.BASE_DELAY on the robot
     seed: int = 100000                      # first scene seed; seeds of training episodes are skipped
     training_seeds: bool = False            # diagnosis: roll out in the scenes the policy was trained on instead
                                             # (their fit, not generalization; never a result to claim)
-    max_steps: int | None = None            # steps per trial; None means the task's episode_len
+    episode_len: int | None = None          # steps per trial; unset: the task's own (1000 on the robot)
     videos: int = 2                         # mp4s of the first N trials
-    out: str | None = None                  # output folder (results, videos, config.json); None:
+    out: str | None = None                  # output folder (results, videos, config.json); unset:
                                             # <ckpt folder>/eval_<task>, or runs/replay_<task>
+    overwrite: bool = False                 # replace the results and videos of an earlier evaluation in --out
+                                            # (without it, a folder that holds them is refused)
     device: str = "cpu"                     # where the policy runs (cpu, cuda, mps)
     precision: str = "fp32"                 # the policy's arithmetic: fp32, bf16 (weights cast once), or auto:
                                             # bf16 where the hardware computes it natively
@@ -83,12 +86,12 @@ class Config:
                                             # (a convolution's rounding depends on its thread count)
     warmup: int = 3                         # untimed policy queries before the trials (first calls pay for setup)
     background: bool = True                 # robot: run the policy off the 50 Hz loop, in a worker thread
-    query_lead: int | None = None           # robot, background: steps a query is issued early; None: the slowest
+    query_lead: int | None = None           # robot, background: steps a query is issued early; unset: the slowest
                                             # warm-up query after the first, in steps, plus one (ensembling takes
                                             # chunks as they land)
     replay: str | None = None               # episode file whose actions are replayed open loop instead of a policy
     replay_noise_seed: int | str | None = None  # base noise seed of replay i: N + i, "recorded" for the
-                                            # recording's own, or None: fresh seeds, so the base errs differently
+                                            # recording's own, or unset: fresh seeds, so the base errs differently
 
     @property
     def out_dir(self) -> Path:
@@ -376,7 +379,7 @@ def query_lead(latencies: Sequence[float], dt: float = DT) -> int:
     return math.ceil(max(latencies, default=0.0) / dt) + 1
 
 
-def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int, max_steps: int,
+def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int, episode_len: int,
                  timing: Timing, record: dict | None = None,
                  park_bounds: Sequence[float] = DEMONSTRATED_PARK) -> Iterator[dict]:
     """One closed-loop trial: yields the first observation and the one after each step, until success.
@@ -388,7 +391,7 @@ def policy_trial(env: SimEnv, policy: Policy, executor: ChunkExecutor, seed: int
     track: list[tuple[np.ndarray, int]] = []
     try:
         yield obs
-        for t in range(max_steps):
+        for t in range(episode_len):
             if obs["success"]:
                 return
             obs = chunked_step(env, policy, executor, t, obs, timing)
@@ -468,7 +471,7 @@ def parking_summary(records: Sequence[dict], bounds: Sequence[float] = DEMONSTRA
     return summary
 
 
-def robot_trial(aloha: MobileAloha, policy: Policy, executor: ChunkExecutor, max_steps: int, timing: Timing,
+def robot_trial(aloha: MobileAloha, policy: Policy, executor: ChunkExecutor, episode_len: int, timing: Timing,
                 judge, background: BackgroundQueries | None = None) -> Iterator[dict]:
     """One closed-loop trial on the robot at 50 Hz: yields the first observation and the one after each step.
     With `background` the policy runs off the loop. At the end the robot holds, and judge() gives the sub-tasks
@@ -477,7 +480,7 @@ def robot_trial(aloha: MobileAloha, policy: Policy, executor: ChunkExecutor, max
     (background or executor).reset()  # the background's reset resets its executor too
     yield obs
     pacer, last = Pacer(aloha.dt), None
-    for t in range(max_steps):
+    for t in range(episode_len):
         now = time.perf_counter()
         if last is not None:
             timing.periods.append(now - last)
@@ -520,13 +523,13 @@ def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_read
         raise ConfigError(f"the policy needs camera(s) {missing}; the robot configuration has "
                           f"{list(robot_cfg.cameras)}")
     executor = make_executor(policy, cfg)
-    max_steps = cfg.max_steps or EPISODE_LEN
+    episode_len = cfg.episode_len or EPISODE_LEN
     prepare_out(cfg)
     drive = robot_cfg.can_channel is not None
     if not drive:
         print("warning: no can_channel in the robot configuration: base actions are not sent", file=sys.stderr)
     timing, records = Timing(), []
-    results = {"mode": "robot", **_policy_info(cfg, policy, executor, max_steps)}
+    results = {"mode": "robot", **_policy_info(cfg, policy, executor, episode_len)}
     results["execution"]["base_driven"] = drive
     background = None
     with MobileAloha(robot_cfg, leaders=False, drive_base=drive) as aloha:
@@ -544,7 +547,7 @@ def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_read
                                                        "takeover_every": executor.takeover_every(background.lead)}
             for i in range(cfg.trials):
                 ready(i)
-                observations = robot_trial(aloha, policy, executor, max_steps, timing,
+                observations = robot_trial(aloha, policy, executor, episode_len, timing,
                                            lambda i=i: (judge(i, stage_names), len(stage_names)), background)
                 video = cfg.out_dir / f"trial_{i}.mp4" if i < cfg.videos else None
                 record = {"trial": i, **run_trial(observations, video)}
@@ -664,7 +667,7 @@ class SimTrials:
         # cameras rendered only for the queries and videos that read them
         self.env = SimEnv(cfg.task, image_size=tuple(policy.image_size), cameras=tuple(policy.camera_names),
                           lazy_images=True)
-        self.max_steps = cfg.max_steps or self.env.episode_len
+        self.episode_len = cfg.episode_len or self.env.episode_len
         self.mobile = self.env.task.layout == "mobile"
         self.park_bounds = park_bounds(policy)
         obs = self.env.reset(seed=warmup_seed)
@@ -674,7 +677,7 @@ class SimTrials:
 
     def trial(self, i: int, seed: int) -> tuple[dict, Iterator[dict]]:
         info = {"seed": seed}
-        return info, policy_trial(self.env, self.policy, self.executor, seed, self.max_steps, self.timing,
+        return info, policy_trial(self.env, self.policy, self.executor, seed, self.episode_len, self.timing,
                                   info if self.mobile else None, self.park_bounds)
 
     def close(self) -> None:
@@ -725,25 +728,24 @@ def _run_parallel(cfg: Config, seeds: list[int]) -> tuple[list[dict], Timing]:
     return sorted(records, key=lambda r: r["trial"]), timing
 
 
-# the settings of cotrain.TrainConfig that results.json repeats
-TRAINING_KEYS = ("policy", "preset", "steps", "pretrain_steps", "batch_size", "lr", "lr_schedule", "static_prob",
-                 "shared_backbone", "backbone_width", "dec_layers", "image_size", "cameras", "augment", "qpos_noise",
-                 "precision", "seed")
+# the settings of cotrain.TrainConfig that results.json leaves out: folders, which are the training machine's
+TRAINING_PATHS = ("mobile", "static", "out", "backbone_weights")
 
 
-def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, max_steps: int) -> dict:
+def _policy_info(cfg: Config, policy: Policy, executor: ChunkExecutor, episode_len: int) -> dict:
     """What was evaluated and how its chunks were executed, for the results."""
     return {
-        "task": cfg.task, "settings": asdict(cfg), "checkpoint": cfg.ckpt,
+        "task": cfg.task, "settings": asdict(cfg), "resolved": resolved_settings(cfg), "checkpoint": cfg.ckpt,
         "policy": {"kind": policy.kind, "task": policy.task, "step": policy.step, "chunk_size": policy.chunk_size,
                    "camera_names": list(policy.camera_names), "image_size": list(policy.image_size),
                    # how it was trained, so a table of runs can tell them apart (no folders: they are this
                    # machine's)
+                   "park_error": list(policy.park_error) if getattr(policy, "park_error", None) else None,
                    "training": {k: v for k, v in (getattr(policy, "train_config", None) or {}).items()
-                                if k in TRAINING_KEYS}},
+                                if k not in TRAINING_PATHS}},
         "execution": {"chunk_size": executor.chunk_size, "query_every": executor.query_every,
                       "temporal_ensemble": executor.temporal_ensemble, "ensemble_m": executor.ensemble_m,
-                      "base_delay": executor.base_delay, "max_steps": max_steps},
+                      "base_delay": executor.base_delay, "episode_len": episode_len},
     }
 
 
@@ -758,7 +760,7 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
         seeds = trial_seeds(cfg.seed, cfg.trials, set(policy.data_seeds))
     prepare_out(cfg)
     task = TASKS[cfg.task]
-    max_steps = cfg.max_steps or task.episode_len
+    episode_len = cfg.episode_len or task.episode_len
     if cfg.workers > 1:
         records, timing = _run_parallel(cfg, seeds)
     else:
@@ -769,7 +771,7 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
         finally:
             runner.close()
     skipped = [] if cfg.training_seeds else sorted(s for s in policy.data_seeds if cfg.seed <= s <= seeds[-1])
-    results = {"mode": "policy", **_policy_info(cfg, policy, executor, max_steps),
+    results = {"mode": "policy", **_policy_info(cfg, policy, executor, episode_len),
                "seeds": seeds, "skipped_training_seeds": skipped, "training_seeds": cfg.training_seeds}
     return _finish(results, records, task.stages, timing, cfg.out_dir, park_bounds(policy))
 
@@ -800,8 +802,8 @@ def load_replay(path: str | Path, task: str) -> tuple[np.ndarray, dict, tuple[st
 def replay_episode(cfg: Config) -> dict:
     """Replay cfg.replay's actions open loop cfg.trials times, each with its own base noise; returns results."""
     actions, attrs, cameras, image_size = load_replay(cfg.replay, cfg.task)
-    if cfg.max_steps:
-        actions = actions[:cfg.max_steps]
+    if cfg.episode_len:
+        actions = actions[:cfg.episode_len]
     seed, noise_seeds = int(attrs["seed"]), replay_noise_seeds(cfg)
     prepare_out(cfg)
     env = SimEnv(cfg.task, image_size=image_size, cameras=cameras)
@@ -814,7 +816,8 @@ def replay_episode(cfg: Config) -> dict:
     finally:
         env.close()
     results = {
-        "mode": "replay", "task": cfg.task, "settings": asdict(cfg), "replay": str(cfg.replay),
+        "mode": "replay", "task": cfg.task, "settings": asdict(cfg), "resolved": resolved_settings(cfg),
+        "replay": str(cfg.replay),
         "recording": {"seed": seed, "steps": len(actions), "success": attrs.get("success"),
                       "stage": attrs.get("stage")},
         "seeds": [seed], "noise_seeds": [r["noise_seed"] for r in records],
@@ -822,16 +825,40 @@ def replay_episode(cfg: Config) -> dict:
     return _finish(results, records, stage_names, timing, cfg.out_dir)
 
 
+EVAL_OUTPUTS = ("results.json", "results.md", "config.json")  # with the trial_*.mp4 videos
+
+
+def earlier_outputs(out: Path) -> list[Path]:
+    """What an evaluation into `out` would replace: an earlier one's results, settings and videos."""
+    found = [out / name for name in EVAL_OUTPUTS if (out / name).exists()]
+    return found + sorted(out.glob("trial_*.mp4")) if out.is_dir() else []
+
+
 def prepare_out(cfg: Config) -> Path:
-    """Create the output folder and write the evaluation's whole configuration there, beside results.json."""
-    cfg.out_dir.mkdir(parents=True, exist_ok=True)
-    return cli.save_config(cfg, cfg.out_dir)
+    """Create the output folder (clearing an earlier evaluation's outputs, which --overwrite allowed) and write
+    the evaluation's whole configuration there, beside results.json."""
+    out = cfg.out_dir
+    old = earlier_outputs(out)
+    if old and not cfg.overwrite:
+        cli.refuse_overwrite(old)
+    for path in old:  # no video of an earlier policy left beside these results
+        path.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return cli.save_config(cfg, out, {"resolved": resolved_settings(cfg), "provenance": cli.provenance()})
+
+
+def resolved_settings(cfg: Config) -> dict:
+    """The settings that defaults filled in, as they ran."""
+    return {"task": cfg.task, "base_delay": base_delay(cfg), "out": str(cfg.out_dir),
+            "episode_len": cfg.episode_len or (EPISODE_LEN if cfg.robot else
+                                               TASKS[cfg.task].episode_len if cfg.task in TASKS else None)}
 
 
 def _finish(results: dict, records: list[dict], stage_names: Sequence[str], timing: Timing, out: Path,
             park_bounds: Sequence[float] = DEMONSTRATED_PARK) -> dict:
     """Add the records, the stage table and timing to the results, and write results.json and results.md."""
     table = success_table(records, stage_names)
+    results.setdefault("provenance", cli.provenance())
     results.update({"trials": records, "stages": table["stages"], "whole_task": table["whole_task"],
                     "mean_length": float(np.mean([r["length"] for r in records])), **timing.summary()})
     parking = parking_summary(records, park_bounds)
@@ -842,10 +869,6 @@ def _finish(results: dict, records: list[dict], stage_names: Sequence[str], timi
     return results
 
 
-def _count(n: int, thing: str) -> str:
-    return f"{n} {thing}{'' if n == 1 else 's'}"
-
-
 def report(results: dict) -> str:
     """The results as a short Markdown report: what was run, the stage table, length and timing."""
     n = len(results["trials"])
@@ -854,28 +877,29 @@ def report(results: dict) -> str:
         seeds, skipped = results["seeds"], results["skipped_training_seeds"]
         what = (f"Policy `{results['checkpoint']}` ({p['kind']}, step {p['step']}, "
                 f"trained on {p['task'] or 'an unnamed task'}); "
-                f"{_count(n, 'trial')} on scene seeds {min(seeds[0], results['settings']['seed'])}..{seeds[-1]}"
+                f"{cli.count(n, 'trial')} on scene seeds {min(seeds[0], results['settings']['seed'])}..{seeds[-1]}"
                 + (f" ({len(skipped)} used in training, skipped)" if skipped else "")
                 + (", **the scenes of its own training episodes** (a diagnosis of fit, not a result on unseen "
                    "scenes)" if results.get("training_seeds") else "")
                 + f"; chunk size {x['chunk_size']}, "
                 + (f"temporal ensembling (m = {x['ensemble_m']})" if x["temporal_ensemble"]
                    else f"query every {x['query_every']} steps")
-                + f", base delay {x['base_delay']}, at most {x['max_steps']} steps.")
+                + f", base delay {x['base_delay']}, at most {x['episode_len']} steps.")
         label = f"step {p['step']}"
     elif results["mode"] == "robot":
         p, x = results["policy"], results["execution"]
         what = (f"Policy `{results['checkpoint']}` ({p['kind']}, step {p['step']}) on the real robot: "
-                f"{_count(n, 'trial')} judged by the operator; chunk size {x['chunk_size']}, "
+                f"{cli.count(n, 'trial')} judged by the operator; chunk size {x['chunk_size']}, "
                 + (f"temporal ensembling (m = {x['ensemble_m']})" if x["temporal_ensemble"]
                    else f"query every {x['query_every']} steps")
-                + f", base delay {x['base_delay']}, {x['max_steps']} steps"
+                + f", base delay {x['base_delay']}, {x['episode_len']} steps"
                 + ("" if x["base_driven"] else ", base not driven") + ".")
         label = f"step {p['step']}"
     else:
         r = results["recording"]
         what = (f"Open-loop replay of `{results['replay']}` (scene seed {r['seed']}, {r['steps']} steps, "
-                f"recorded success {r['success']}); {_count(n, 'replay')}, base noise seeds {results['noise_seeds']}.")
+                f"recorded success {r['success']}); {cli.count(n, 'replay')}, base noise seeds "
+                f"{results['noise_seeds']}.")
         label = "replay"
     lines = [f"# {results['task']}", "", what, "", markdown_table(results, label), "",
              "Each cell: success % (successes/attempts) [95% Wilson interval, %]; a sub-task's attempts are the "
@@ -934,6 +958,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line: one flag per Config field, its default and help from the dataclass."""
     p = argparse.ArgumentParser(description="Roll out a trained policy (or replay an episode) and report "
                                             "sub-task success as in the Mobile ALOHA paper's Table 1.")
+    count, positive = cli.at_least(0), cli.at_least(1)
     where = p.add_mutually_exclusive_group(required=True)
     cli.add_field(where, Config, "sim")
     cli.add_field(where, Config, "robot")
@@ -942,26 +967,27 @@ def build_parser() -> argparse.ArgumentParser:
     cli.add_field(what, Config, "replay", metavar="FILE")
     add = functools.partial(cli.add_field, p, Config)
     add("task")
-    add("trials")
+    add("trials", type=positive)
     chunking = p.add_mutually_exclusive_group()
-    cli.add_field(chunking, Config, "query_every", metavar="Q")
+    cli.add_field(chunking, Config, "query_every", metavar="Q", type=positive)
     cli.add_field(chunking, Config, "temporal_ensemble")
-    add("ensemble_m", metavar="M")
-    add("base_delay", metavar="D")
+    add("ensemble_m", metavar="M", type=cli.at_least(0.0, float))
+    add("base_delay", metavar="D", type=count)
     add("seed")
     add("training_seeds")
-    add("max_steps", metavar="T")
-    add("videos", metavar="N")
+    add("episode_len", metavar="T", type=positive)
+    add("videos", metavar="N", type=count)
     add("out", metavar="DIR")
-    add("device")
+    add("overwrite")
+    add("device", choices=["cpu", "cuda", "mps"])
     add("precision", choices=["fp32", "bf16", "auto"])
-    add("workers", metavar="N")
-    add("threads", metavar="N")
-    add("warmup")
+    add("workers", metavar="N", type=positive)
+    add("threads", metavar="N", type=positive)
+    add("warmup", type=count)
     add("background", "--blocking-queries", action="store_false",
         help="robot: run each policy query inside the control loop, which waits for it (the policy runs in a "
              "worker thread by default, so the loop keeps 50 Hz)")
-    add("query_lead", metavar="N")
+    add("query_lead", metavar="N", type=count)
     add("config", metavar="FILE")
     add("stages", metavar="NAME")
     add("replay_noise_seed", type=_noise_seed, metavar="N")
@@ -978,46 +1004,78 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
                 "python teleop.py --replay FILE)")
     if args.robot and args.training_seeds:
         p.error("--training-seeds names sim scenes; on the robot there are none")
-    for name, low in (("trials", 1), ("max_steps", 1), ("videos", 0), ("warmup", 0), ("base_delay", 0),
-                      ("query_lead", 0), ("workers", 1), ("threads", 1)):
-        value = getattr(args, name)
-        if value is not None and value < low:
-            p.error(f"--{name.replace('_', '-')} must be at least {low}, got {value}")
+    d = Config()
+    given = [name for name in ROBOT_ONLY if getattr(args, name) != getattr(d, name)]
+    if args.sim and given:
+        p.error(f"{', '.join(FLAG_NAMES.get(n, '--' + n.replace('_', '-')) for n in given)}: only for --robot")
+    given = [name for name in SIM_ONLY if getattr(args, name) != getattr(d, name)]
+    if args.robot and given:
+        p.error(f"{', '.join('--' + n.replace('_', '-') for n in given)}: only for --sim")
     return Config(**vars(args))
+
+
+ROBOT_ONLY = ("config", "stages", "background", "query_lead")  # flags a sim evaluation would silently ignore
+SIM_ONLY = ("workers", "threads", "replay_noise_seed", "training_seeds")
+FLAG_NAMES = {"background": "--blocking-queries"}
+
+
+def with_task(cfg: Config, trained_on: str | None, source: str) -> Config:
+    """cfg with its task: --task if given, else the one the checkpoint or the replayed episode names."""
+    task = cfg.task or trained_on
+    if task is None:
+        raise ConfigError(f"{source} names no task: give --task")
+    if cfg.sim and task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}" + ("" if cfg.task else f" (from {source})")
+                          + f": expected one of {', '.join(TASKS)}")
+    if cfg.ckpt and cfg.task and trained_on is not None and trained_on != cfg.task:  # a replay's is an error
+        print(f"warning: {source} was trained on {trained_on!r}, evaluating on {cfg.task!r}", file=sys.stderr)
+    return replace(cfg, task=task)
+
+
+def check_chunking(policy: Policy, cfg: Config) -> None:
+    """Bad chunking settings: one line now, not after the warm-up. A chunk that the base delay leaves one step
+    of is said aloud: the policy is then queried every step, which a reader of the results would not guess."""
+    executor = make_executor(policy, cfg)
+    if cfg.query_every is None and not cfg.temporal_ensemble and executor.query_every == 1 < policy.chunk_size:
+        print(f"note: chunk size {policy.chunk_size} minus base delay {executor.base_delay} leaves one step of "
+              f"each chunk, so the policy is queried every step; --base-delay or a larger chunk changes that",
+              file=sys.stderr)
 
 
 def _evaluate(cfg: Config) -> int:
     if cfg.replay:
+        with Episode(cfg.replay) as ep:
+            recorded_in = ep.attrs.get("task")
+        cfg = with_task(cfg, recorded_in, cfg.replay)
+        cli.refuse_overwrite([] if cfg.overwrite else earlier_outputs(cfg.out_dir))
         results = replay_episode(cfg)
     else:
         from cotrain import CheckpointError, load_policy  # here: torch is only needed for a policy
 
         try:
             policy = load_policy(cfg.ckpt, cfg.device, cfg.precision)
-        except CheckpointError as e:
+        except (CheckpointError, ValueError) as e:  # a damaged file; a device this machine lacks
             print(f"error: {e}", file=sys.stderr)
             return 1
-        if policy.task is not None and policy.task != cfg.task:
-            print(f"warning: {cfg.ckpt} was trained on {policy.task!r}, evaluating on {cfg.task!r}", file=sys.stderr)
+        cfg = with_task(cfg, policy.task, cfg.ckpt)
         try:
-            make_executor(policy, cfg)  # bad chunking settings: one line now, not after the warm-up
+            check_chunking(policy, cfg)
         except ValueError as e:
             print(f"error: {e}", file=sys.stderr)
             return 2
+        cli.refuse_overwrite([] if cfg.overwrite else earlier_outputs(cfg.out_dir))
         results = evaluate_robot(policy, cfg) if cfg.robot else evaluate_policy(policy, cfg)
     print(report(results))
-    print(f"\nwrote results.json, results.md and {_count(min(cfg.videos, cfg.trials), 'video')} to {cfg.out_dir}")
+    print(f"\nwrote results.json, results.md and {cli.count(min(cfg.videos, cfg.trials), 'video')} to "
+          f"{cfg.out_dir}")
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = parse_args(argv)
-    if cfg.sim and cfg.task not in TASKS:
-        print(f"error: unknown task {cfg.task!r}: expected one of {', '.join(TASKS)}", file=sys.stderr)
-        return 2
     try:
         return _evaluate(cfg)
-    except ConfigError as e:
+    except (ConfigError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except HardwareError as e:

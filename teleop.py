@@ -51,19 +51,19 @@ from sim_env import SimEnv
 class Config:
     task: str = "transfer_cube"               # task to record (sim: a key of sim_env.TASKS; robot: a name)
     episodes: int = 50                        # episodes to write (sim: successful ones)
-    out: str | None = None                    # output folder (the episodes and config.json); None: data/<task>
+    out: str | None = None                    # output folder (the episodes and config.json); unset: data/<task>
     sim: bool = False                         # record in the PyBullet sim (the scripted expert unless --leaders)
     leaders: bool = False                     # sim: the real leader arms drive the sim, the base from the keyboard
                                               # (w/a/s/d, space stops)
     config: str | None = None                 # robot configuration file (python robot.py config writes one);
-                                              # None: robot.json if present
+                                              # unset: robot.json if present
     replay: str | None = None                 # episode file to replay on the robot instead of recording
     sleep: bool = False                       # park the arms in their rest pose, torque off, and exit
     seed: int = 0                             # sim: attempt i uses scene seed SEED + i
     image_size: tuple[int, int] = (120, 160)  # sim camera resolution (H, W); rendering dominates the cost
     cameras: tuple[str, ...] = CAMERA_NAMES   # sim: cameras to render and record (fewer record faster)
     park_error: tuple[float, float, float] | None = None  # sim, mobile task: how far off its goal the expert
-                                              # parks, at most, drawn per scene (m along, m across, rad); None:
+                                              # parks, at most, drawn per scene (m along, m across, rad); unset:
                                               # sim_env.PARK_ERROR
     park_push: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sim, mobile task: once parked, the base is pushed
                                               # off by up to this, drawn per scene (m along, m across, rad), and
@@ -74,11 +74,11 @@ class Config:
                                               # off now and then by up to this each time (m along, m across,
                                               # rad) and the expert steers back (DART); the labels leave it out
     raw: bool = False                         # store raw frames instead of compressed ones
-    image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); None: png in
+    image_codec: str | None = None            # jpeg (quality 50, as ALOHA does) or png (lossless); unset: png in
                                               # sim, whose small renders JPEG blurs, jpeg on the robot
     keep_failed: bool = False                 # sim: also write episodes that failed (attr success=False)
     max_tries: int | None = None              # attempts before giving up; None means 2 * episodes + 5
-    episode_len: int | None = None            # steps per episode; None: the sim task's own, 1000 on the robot
+    episode_len: int | None = None            # steps per episode; unset: the sim task's own, 1000 on the robot
     min_hz: float = 30.0                      # loop rate below which an episode is offered for re-recording
                                               # (0: never)
     on_fault: str = "save"                    # after a hardware fault: "save" the episode so far (marked partial),

@@ -77,7 +77,7 @@ def test_add_field_takes_type_default_and_help_from_the_dataclass():
     assert (args.steps, args.lr, args.size, args.names, args.tags, args.quiet) == (5, 0.1, (4, 5), ("x",),
                                                                                    ["t", "u"], True)
     text = " ".join(p.format_help().split())
-    assert "optimizer steps (default: 10)" in text and "a 50% crop (default: (2, 3))" in text
+    assert "optimizer steps (default: 10)" in text and "a 50% crop (default: 2 3)" in text
     assert "None: the preset's, which depends on the preset and nothing else" in text
 
 
@@ -96,7 +96,7 @@ def test_evaluate_config_defaults_come_from_the_dataclass():
     for f in dataclasses.fields(d):
         if f.name not in ("sim", "ckpt"):
             assert getattr(cfg, f.name) == getattr(d, f.name), f.name
-    assert not evaluate.parse_args(["--sim", "--ckpt", "c", "--blocking-queries"]).background
+    assert not evaluate.parse_args(["--robot", "--ckpt", "c", "--blocking-queries"]).background
 
 
 def test_save_config_writes_the_whole_config_as_json_atomically(tmp_path):

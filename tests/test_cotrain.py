@@ -288,7 +288,7 @@ def test_partial_episodes_are_skipped(tmp_path, capsys):
         f.attrs["fault"] = "camera cam_high (/dev/CAM_HIGH): no new frame for 0.51 s"
     ds = EpisodeSet([str(folder)])
     assert [p.name for p in ds.paths] == ["episode_0.hdf5", "episode_2.hdf5"] and len(ds.qpos) == 2
-    assert "skipping 1 partial episodes" in capsys.readouterr().err
+    assert "skipping 1 partial episode (" in capsys.readouterr().err
     for name in ("episode_0.hdf5", "episode_2.hdf5"):
         with h5py.File(folder / name, "a") as f:
             f.attrs["partial"] = True
@@ -571,3 +571,116 @@ def test_augmentation_draws_once_for_all_cameras_of_a_sample():
     assert np.abs(other.astype(int) - a).mean() > 2
     # another camera's image gets the transform that image alone gets from the same draw
     np.testing.assert_array_equal(c, cotrain.augment_images([img[::-1].copy()], np.random.default_rng(0))[0])
+
+
+# -----------------------------------------------------------------------------
+# refusals: nothing of an earlier run is lost, and bad settings stop at the command line
+
+
+def test_a_run_folder_with_checkpoints_is_refused_unless_resume_or_overwrite(data, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_cfg(data, run, steps=2, val_every=2))
+    before = (run / "policy_last.ckpt").read_bytes()
+    with pytest.raises(FileExistsError, match=r"would replace .*policy_last.ckpt.*--resume.*--overwrite"):
+        train(tiny_cfg(data, run, steps=2, val_every=2, seed=1))
+    assert (run / "policy_last.ckpt").read_bytes() == before  # untouched
+    train(tiny_cfg(data, run, steps=2, val_every=2, seed=1, overwrite=True))
+    assert (run / "policy_last.ckpt").read_bytes() != before
+    rc = cotrain.main(["--mobile", data["mobile"], "--preset", "tiny", "--steps", "2", "--workers", "0",
+                       "--out", str(run)])
+    assert rc == 1
+
+
+def test_resume_to_a_step_the_run_has_passed_is_refused(data, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_cfg(data, run, steps=4, val_every=2))
+    config = (run / "config.json").read_text()
+    with pytest.raises(ValueError, match=r"has trained 4 steps, and --steps 3 ends at 3"):
+        train(tiny_cfg(data, run, steps=3, val_every=2, resume=True))
+    assert (run / "config.json").read_text() == config  # not rewritten to a run that never happened
+
+
+@pytest.mark.parametrize("flags,expected", [
+    (["--steps", "0"], "argument --steps: must be at least 1, got 0"),
+    (["--steps", "-5"], "argument --steps: must be at least 1, got -5"),
+    (["--image-size", "0", "0"], "argument --image-size: must be at least 1, got 0"),
+    (["--batch-size", "0"], "argument --batch-size: must be at least 1"),
+    (["--static-prob", "1.5"], "argument --static-prob: must be within [0, 1], got 1.5"),
+    (["--train-ratio", "0"], "argument --train-ratio: must be within (0, 1], got 0"),
+    (["--resume", "--overwrite"], "not allowed with argument"),
+])
+def test_bad_settings_stop_at_the_command_line_in_one_line(data, tmp_path, flags, expected):
+    out = tmp_path / "run"
+    result = subprocess.run([sys.executable, "cotrain.py", "--mobile", data["mobile"], "--preset", "tiny",
+                             "--out", str(out), *flags], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and expected in result.stderr and "Traceback" not in result.stderr
+    assert not out.exists()  # no run folder left behind
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has CUDA")
+def test_a_cuda_device_without_cuda_is_one_line(data, tmp_path):
+    result = subprocess.run([sys.executable, "cotrain.py", "--mobile", data["mobile"], "--preset", "tiny",
+                             "--device", "cuda", "--out", str(tmp_path / "run")], cwd=ROOT, capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1].startswith("cotrain.py: error: --device cuda: this torch")
+
+
+def test_every_config_field_is_a_flag():
+    """A setting a user cannot reach from the command line is one the README cannot honestly document."""
+    import chunk_error
+    import evaluate
+    import teleop
+
+    for module, cls in ((cotrain, TrainConfig), (evaluate, evaluate.Config), (teleop, teleop.Config),
+                        (chunk_error, chunk_error.Config)):
+        dests = {a.dest for a in module.build_parser()._actions}
+        missing = {f.name for f in dataclasses.fields(cls)} - dests
+        assert not missing, f"{module.__name__}: no flag for {sorted(missing)}"
+
+
+def test_config_json_records_the_values_that_ran(data, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_cfg(data, run, steps=2, val_every=2))
+    config = json.loads((run / "config.json").read_text())
+    assert config["batch_size"] == 4 and config["lr"] == 3e-3 and config["lr_backbone"] == 1e-4  # tiny's
+    assert config["image_size"] == [H, W] and config["cameras"] == ["cam_high", "cam_left_wrist", "cam_right_wrist"]
+    assert config["precision"] in ("fp32", "bf16") and config["device"] == "cpu" and config["augment"] is False
+    assert config["model"]["chunk_size"] == 10 and config["data"]["mobile"]["episodes"] == 4
+    assert config["data"]["mobile"]["codecs"] == ["jpeg"] and config["data"]["static"]["steps"] == 120
+    assert config["provenance"]["packages"]["torch"] == torch.__version__
+    ckpt = torch.load(run / "policy_last.ckpt", weights_only=True)
+    assert ckpt["train_config"]["lr"] == 3e-3 and ckpt["train_config"]["image_size"] == [H, W]
+
+
+def test_ctrl_c_saves_a_checkpoint_that_resume_continues(data, tmp_path):
+    """Ctrl-C as a terminal sends it: to the whole process group, data-loading workers included."""
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    args = ["--mobile", data["mobile"], "--static", data["static"], "--preset", "tiny", "--steps", "100000",
+            "--val-every", "100000", "--workers", "2", "--out", str(run)]
+    child = subprocess.Popen([sys.executable, "cotrain.py", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300  # catches a hang, not a slow machine
+        while not ((run / "log.jsonl").exists() and (run / "log.jsonl").read_text().count("\n") >= 3):
+            assert child.poll() is None and time.monotonic() < deadline, child.stderr.read()
+            time.sleep(0.1)
+        os.killpg(child.pid, signal.SIGINT)
+        _, err = child.communicate(timeout=300)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == 130 and "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("interrupted at step ") and last.endswith("--resume"), last
+    step = int(last.split()[3])
+    ckpt = torch.load(run / "policy_last.ckpt", weights_only=True)
+    rows = (run / "log.jsonl").read_text().splitlines()
+    assert ckpt["step"] == step == len(rows) >= 3  # the checkpoint is of the last step logged
+    resume = last.split("continue with: ", 1)[1]
+    assert "--resume" in resume and str(run) in resume
+    cotrain.main([*args[:args.index("--steps") + 1], str(step + 2), *args[args.index("--steps") + 2:], "--resume"])
+    assert torch.load(run / "policy_last.ckpt", weights_only=True)["step"] == step + 2

@@ -330,17 +330,17 @@ def policy(monkeypatch):
 
 
 def test_training_seeds_diagnosis_rolls_out_in_the_training_scenes_and_says_so(policy, tmp_path):
-    cfg = Config(sim=True, task="transfer_cube", trials=5, query_every=1, videos=0, max_steps=5, out=str(tmp_path))
+    cfg = Config(sim=True, task="transfer_cube", trials=5, query_every=1, videos=0, episode_len=5, out=str(tmp_path))
     results = evaluate_policy(policy, dataclasses.replace(cfg, training_seeds=True))
     assert results["seeds"] == [100000, 100002] == [r["seed"] for r in results["trials"]]  # all it has, not 5
     assert results["training_seeds"] and results["skipped_training_seeds"] == []
     assert "own training episodes" in report(results)
-    unseen = evaluate_policy(policy, cfg)
+    unseen = evaluate_policy(policy, dataclasses.replace(cfg, overwrite=True))
     assert not set(unseen["seeds"]) & policy.data_seeds and "own training" not in report(unseen)
 
 
 def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
-    cfg = Config(sim=True, task="transfer_cube", trials=2, query_every=1, videos=1, max_steps=300, out=str(tmp_path))
+    cfg = Config(sim=True, task="transfer_cube", trials=2, query_every=1, videos=1, episode_len=300, out=str(tmp_path))
     results = evaluate_policy(policy, cfg)
     assert policy.env.image_size == (H, W) and policy.env.camera_names == policy.camera_names
 
@@ -348,7 +348,7 @@ def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
     assert results["seeds"] == [100001, 100003] == [r["seed"] for r in trials]  # 100000 and 100002 trained on
     assert results["skipped_training_seeds"] == [100000, 100002]  # the first seed, 100000, too
     assert not set(results["seeds"]) & policy.data_seeds
-    # the expert's trial finishes all 4 stages and stops there; the held one stays at stage 0 for max_steps
+    # the expert's trial finishes all 4 stages and stops there; the held one stays at stage 0 for episode_len
     assert [(r["stage"], r["success"]) for r in trials] == [(4, True), (0, False)]
     assert 0 < trials[0]["length"] < 300 and trials[1]["length"] == 300
     assert [(r["successes"], r["attempts"]) for r in results["stages"]] == [(1, 2), (1, 1), (1, 1), (1, 1)]
@@ -410,7 +410,7 @@ def test_trials_in_parallel_processes_give_each_seed_the_outcome_it_has_in_one(t
     import cotrain
 
     ckpt = untrained_checkpoint(tmp_path / "policy.ckpt", "open_drawer")
-    cfg = Config(ckpt=str(ckpt), sim=True, task="open_drawer", trials=3, max_steps=80, videos=3, warmup=1)
+    cfg = Config(ckpt=str(ckpt), sim=True, task="open_drawer", trials=3, episode_len=80, videos=3, warmup=1)
     policy = cotrain.load_policy(ckpt)
     serial = evaluate_policy(policy, dataclasses.replace(cfg, out=str(tmp_path / "serial")))
     parallel = evaluate_policy(policy, dataclasses.replace(cfg, out=str(tmp_path / "parallel"), workers=2))
@@ -460,13 +460,71 @@ def fake_cotrain(monkeypatch, policy):
     monkeypatch.setitem(sys.modules, "cotrain", module)
 
 
+def test_an_earlier_evaluation_is_refused_unless_overwrite_which_clears_its_videos(policy, monkeypatch, tmp_path,
+                                                                                    capsys):
+    fake_cotrain(monkeypatch, policy)
+    ckpt = tmp_path / "run" / "policy_last.ckpt"
+    ckpt.parent.mkdir()
+    ckpt.write_bytes(b"weights")
+    out = tmp_path / "eval"
+    args = ["--ckpt", str(ckpt), "--sim", "--trials", "2", "--episode-len", "5", "--out", str(out)]
+    assert evaluate.main([*args, "--videos", "2"]) == 0
+    assert len(list(out.glob("trial_*.mp4"))) == 2
+    first = (out / "results.json").read_text()
+    capsys.readouterr()
+    assert evaluate.main([*args, "--videos", "0"]) == 2
+    err = capsys.readouterr().err
+    assert f"would replace {out / 'results.json'}" in err and "--overwrite" in err
+    assert (out / "results.json").read_text() == first and len(list(out.glob("trial_*.mp4"))) == 2  # untouched
+    assert evaluate.main([*args, "--videos", "0", "--overwrite"]) == 0
+    assert not list(out.glob("trial_*.mp4"))  # no video of the earlier evaluation left beside the new results
+
+
+def test_the_task_comes_from_the_checkpoint_unless_given(policy, monkeypatch, tmp_path, capsys):
+    fake_cotrain(monkeypatch, policy)
+    ckpt = tmp_path / "run" / "policy_last.ckpt"
+    ckpt.parent.mkdir()
+    ckpt.write_bytes(b"weights")
+    policy.task = "insertion"
+    assert evaluate.main(["--ckpt", str(ckpt), "--sim", "--trials", "1", "--episode-len", "3", "--videos", "0"]) == 0
+    results = json.loads((ckpt.parent / "eval_insertion" / "results.json").read_text())
+    assert results["task"] == "insertion" and "warning" not in capsys.readouterr().err
+    policy.task = None  # an older checkpoint that names none: the user must say
+    assert evaluate.main(["--ckpt", str(ckpt), "--sim", "--trials", "1"]) == 2
+    assert f"{ckpt} names no task: give --task" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", [["--config", "robot.json"], ["--stages", "a", "b"], ["--blocking-queries"],
+                                  ["--query-lead", "2"]])
+def test_robot_only_flags_are_refused_in_sim(flag, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        evaluate.parse_args(["--sim", "--ckpt", "x.ckpt", *flag])
+    assert exit_.value.code == 2 and f"{flag[0]}: only for --robot" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", [["--trials", "0"], ["--episode-len", "0"], ["--videos", "-1"], ["--workers", "0"],
+                                  ["--base-delay", "-1"], ["--query-every", "0"]])
+def test_counts_are_checked_when_the_command_line_is_read(flag, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        evaluate.parse_args(["--sim", "--ckpt", "x.ckpt", *flag])
+    assert exit_.value.code == 2 and f"argument {flag[0]}: must be at least" in capsys.readouterr().err
+
+
+def test_a_chunk_the_base_delay_leaves_one_step_of_is_said_aloud(policy, capsys):
+    cfg = Config(sim=True, task="open_drawer", base_delay=policy.chunk_size - 1)
+    evaluate.check_chunking(policy, cfg)
+    assert "queried every step" in capsys.readouterr().err
+    evaluate.check_chunking(policy, dataclasses.replace(cfg, base_delay=1))
+    assert capsys.readouterr().err == ""
+
+
 def test_cli_with_a_checkpoint(policy, monkeypatch, tmp_path, capsys):
     fake_cotrain(monkeypatch, policy)
     ckpt = tmp_path / "run" / "policy_best.ckpt"
     ckpt.parent.mkdir()
     ckpt.write_bytes(b"weights")
     policy.task = "insertion"  # trained on another task: allowed, with a warning
-    args = ["--ckpt", str(ckpt), "--sim", "--task", "transfer_cube", "--trials", "1", "--max-steps", "20",
+    args = ["--ckpt", str(ckpt), "--sim", "--task", "transfer_cube", "--trials", "1", "--episode-len", "20",
             "--videos", "0", "--temporal-ensemble", "--base-delay", "2"]
     assert evaluate.main(args) == 0
     out, err = capsys.readouterr()
@@ -476,7 +534,11 @@ def test_cli_with_a_checkpoint(policy, monkeypatch, tmp_path, capsys):
     assert results["checkpoint"] == str(ckpt) and results["trials"][0]["length"] == 20
     assert results["execution"]["query_every"] == 1 and results["latency"]["queries"] == 20
     config = json.loads((tmp_path / "run" / "eval_transfer_cube" / "config.json").read_text())
-    assert config == dataclasses.asdict(evaluate.parse_args(args))  # the whole configuration, beside results.json
+    asked = dataclasses.asdict(evaluate.parse_args(args))
+    assert {k: config[k] for k in asked} == asked  # the whole configuration, beside results.json,
+    assert config["resolved"] == results["resolved"] == {  # with the values that defaults filled in
+        "task": "transfer_cube", "base_delay": 2, "episode_len": 20, "out": str(ckpt.parent / "eval_transfer_cube")}
+    assert config["provenance"]["packages"]["numpy"] == np.__version__ and "git_commit" in results["provenance"]
 
     assert evaluate.main([*args[:-2], "--base-delay", "4"]) == 2  # a delay as long as the chunk
     assert "base_delay must be in 0..3" in capsys.readouterr().err
@@ -621,7 +683,7 @@ def test_robot_trials_drive_the_arms_and_base_and_the_operator_judges(tmp_path, 
     with EmulatedRig(tmp_path / "rig") as rig:
         config = rig.write_config(tmp_path / "robot.json")
         args = ["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--stages", "grasp", "wipe", "place",
-                "--trials", "2", "--max-steps", "30", "--videos", "1", "--query-every", "2", "--base-delay", "0",
+                "--trials", "2", "--episode-len", "30", "--videos", "1", "--query-every", "2", "--base-delay", "0",
                 "--config", str(config)]
         assert evaluate.main(args) == 0
         commands = list(rig.tracer.commands)
@@ -657,7 +719,7 @@ def test_a_fault_on_the_robot_keeps_the_finished_trials(tmp_path, monkeypatch, c
         chain = rig.arms["follower_right"]
         monkeypatch.setattr("builtins.input", lambda prompt="": chain.silence(6) or "1" if "how many" in prompt
                             else "")  # the servo drops out after the first trial is judged
-        rc = evaluate.main(["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--trials", "3", "--max-steps", "10",
+        rc = evaluate.main(["--ckpt", str(ckpt), "--robot", "--task", "wipe", "--trials", "3", "--episode-len", "10",
                             "--videos", "0", "--base-delay", "0", "--config", str(config)])
         assert rc == 1 and rig.tracer.commands[-1] == (0.0, 0.0)
     err = capsys.readouterr().err

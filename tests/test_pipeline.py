@@ -34,7 +34,7 @@ def test_collect_cotrain_evaluate(tmp_path):
     # from scene seed 1 on, which overlaps the demonstrations' seeds 0-2: the checkpoint must name them, and
     # the evaluation skip them
     out = run("evaluate.py", "--ckpt", str(runs / "policy_best.ckpt"), "--sim", "--task", "open_drawer",
-              "--trials", "2", "--max-steps", "60", "--videos", "1", "--temporal-ensemble", "--base-delay", "3",
+              "--trials", "2", "--episode-len", "60", "--videos", "1", "--temporal-ensemble", "--base-delay", "3",
               "--seed", "1")
     results = json.loads((runs / "eval_open_drawer" / "results.json").read_text())
     assert [t["seed"] for t in results["trials"]] == [3, 4] and results["skipped_training_seeds"] == [1, 2]
@@ -47,7 +47,7 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     env = {**os.environ, "PYTHON": sys.executable, "TASK": "transfer_cube", "STATIC_TASK": "", "EPISODES": "2",
            "SIZE": "24 32", "CAMERAS": "cam_high", "STEPS": "4", "TRIALS": "1",
            "TRAIN_ARGS": "--preset tiny --workers 0 --val-every 2 --backbone-width 32 --dec-layers 2 --qpos-noise 0.01",
-           "EVAL_ARGS": "--max-steps 20 --videos 0", "OUT": str(tmp_path / "run"), "RESULTS": str(tmp_path / "res")}
+           "EVAL_ARGS": "--episode-len 20 --videos 0", "OUT": str(tmp_path / "run"), "RESULTS": str(tmp_path / "res")}
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
     files = sorted(p.name for p in (tmp_path / "res").iterdir())
