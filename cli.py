@@ -129,11 +129,6 @@ def within(low: float, high: float, kind: type = float, low_open: bool = False) 
     return parse
 
 
-def count(n: int, thing: str, plural: str | None = None) -> str:
-    """'1 episode', '2 episodes': a count with its noun agreeing."""
-    return f"{n} {thing if n == 1 else plural or thing + 's'}"
-
-
 def shown(value: Any) -> str:
     """A value as a user types it on the command line: 120 160 for a pair, not (120, 160)."""
     if isinstance(value, (tuple, list)):

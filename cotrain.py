@@ -45,7 +45,7 @@ import cli
 from act import ACT, BACKBONE_NORMS, ACTConfig, make_config
 from diffusion import PREDICTIONS, DiffusionConfig, DiffusionPolicy
 from diffusion import make_config as make_diffusion_config
-from episodes import Episode, EpisodeError, find_episodes
+from episodes import Episode, EpisodeError, counted, find_episodes
 from vinn import VINN, VINNConfig, chunk_targets
 from vinn import make_config as make_vinn_config
 
@@ -150,7 +150,7 @@ class EpisodeSet:
                 self.park_errors.append(None if bound is None else
                                         tuple(float(b) + float(p) for b, p in zip(bound, push, strict=True)))
         if self.partial:
-            print(f"skipping {cli.count(len(self.partial), 'partial episode')} (cut short by a fault): "
+            print(f"skipping {counted(len(self.partial), 'partial episode')} (cut short by a fault): "
                   + ", ".join(str(p) for p in self.partial), file=sys.stderr)
         if not self.paths:
             raise EpisodeError(f"{', '.join(map(str, dirs))}: every episode is partial; nothing to train on")

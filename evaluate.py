@@ -42,7 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 import cli
-from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, write_mp4
+from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, counted, write_mp4
 from robot import BASE_DELAY as ROBOT_BASE_DELAY
 from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
 from sim_env import BASE_DELAY as SIM_BASE_DELAY
@@ -877,7 +877,7 @@ def report(results: dict) -> str:
         seeds, skipped = results["seeds"], results["skipped_training_seeds"]
         what = (f"Policy `{results['checkpoint']}` ({p['kind']}, step {p['step']}, "
                 f"trained on {p['task'] or 'an unnamed task'}); "
-                f"{cli.count(n, 'trial')} on scene seeds {min(seeds[0], results['settings']['seed'])}..{seeds[-1]}"
+                f"{counted(n, 'trial')} on scene seeds {min(seeds[0], results['settings']['seed'])}..{seeds[-1]}"
                 + (f" ({len(skipped)} used in training, skipped)" if skipped else "")
                 + (", **the scenes of its own training episodes** (a diagnosis of fit, not a result on unseen "
                    "scenes)" if results.get("training_seeds") else "")
@@ -889,7 +889,7 @@ def report(results: dict) -> str:
     elif results["mode"] == "robot":
         p, x = results["policy"], results["execution"]
         what = (f"Policy `{results['checkpoint']}` ({p['kind']}, step {p['step']}) on the real robot: "
-                f"{cli.count(n, 'trial')} judged by the operator; chunk size {x['chunk_size']}, "
+                f"{counted(n, 'trial')} judged by the operator; chunk size {x['chunk_size']}, "
                 + (f"temporal ensembling (m = {x['ensemble_m']})" if x["temporal_ensemble"]
                    else f"query every {x['query_every']} steps")
                 + f", base delay {x['base_delay']}, {x['episode_len']} steps"
@@ -898,7 +898,7 @@ def report(results: dict) -> str:
     else:
         r = results["recording"]
         what = (f"Open-loop replay of `{results['replay']}` (scene seed {r['seed']}, {r['steps']} steps, "
-                f"recorded success {r['success']}); {cli.count(n, 'replay')}, base noise seeds "
+                f"recorded success {r['success']}); {counted(n, 'replay')}, base noise seeds "
                 f"{results['noise_seeds']}.")
         label = "replay"
     lines = [f"# {results['task']}", "", what, "", markdown_table(results, label), "",
@@ -1066,7 +1066,7 @@ def _evaluate(cfg: Config) -> int:
         cli.refuse_overwrite([] if cfg.overwrite else earlier_outputs(cfg.out_dir))
         results = evaluate_robot(policy, cfg) if cfg.robot else evaluate_policy(policy, cfg)
     print(report(results))
-    print(f"\nwrote results.json, results.md and {cli.count(min(cfg.videos, cfg.trials), 'video')} to "
+    print(f"\nwrote results.json, results.md and {counted(min(cfg.videos, cfg.trials), 'video')} to "
           f"{cfg.out_dir}")
     return 0
 

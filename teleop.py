@@ -25,7 +25,10 @@ the next seed is tried, until --episodes successes are written or --max-tries at
 """
 
 import argparse
+import contextlib
+import dataclasses
 import functools
+import json
 import os
 import select
 import sys
@@ -33,8 +36,8 @@ import termios
 import threading
 import time
 import tty
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +45,7 @@ from tqdm import tqdm
 
 import cli
 from dynamixel import HardwareError
-from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter
+from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter, counted, find_episodes
 from robot import EPISODE_LEN, ConfigError, MobileAloha, Pacer, TracerError, load_config
 from sim_env import SimEnv
 
@@ -187,7 +190,7 @@ class Session:
             lines.append(f"mean episode length {steps / n:.0f} steps; {1e3 * seconds / steps:.2f} ms per step "
                          f"({steps / seconds:.0f} Hz, worst p99 period {1e3 * p99:.2f} ms, "
                          f"{overruns} steps over {1e3 * dt:.0f} ms)")
-        lines.append(f"wrote {len(self.files)} files, {size / 1e6:.2f} MB ({size} bytes), to {out}")
+        lines.append(f"wrote {counted(len(self.files), 'file')}, {size / 1e6:.2f} MB ({size} bytes), to {out}")
         return "\n".join(lines)
 
 
@@ -221,13 +224,14 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
     if rerecord(stats, min_hz) says so. Ctrl-C leaves nothing of the episode on disk and propagates. A
     HardwareError makes the robot hold (robot.hold(), where it has one), keeps the episode so far marked
     partial when cfg.on_fault is "save", and is raised again as RecordingFault. Finished episodes stay.
-    The first episode kept writes cfg to cfg.out_dir/config.json; a session that keeps none leaves no file.
+    The first episode kept writes cfg to cfg.out_dir/config.json if the folder has none (check_folder has made
+    sure an existing one agrees) and adds the session to sessions.jsonl; a session that keeps none leaves no file.
     """
     session = Session()
 
     def keep(path: Path) -> None:
         if not session.files:  # the folder now holds this session's episodes: say how they were recorded
-            cli.save_config(cfg, cfg.out_dir)
+            record_session_config(cfg)
         session.files.append(path)
 
     codec = cfg.image_codec or ("png" if sim else "jpeg")
@@ -278,13 +282,86 @@ def record_session(robot, policy: Callable[[dict], np.ndarray], cfg: Config, ste
     return session
 
 
-def prepare_out(cfg: Config) -> bool:
+# Settings that may change from one recording session to the next in one folder; every other one shapes the
+# data, so a folder's episodes all share it (check_folder)
+SESSION_FIELDS = ("episodes", "seed", "max_tries", "out", "keep_failed", "min_hz", "on_fault", "config", "replay",
+                  "sleep")
+
+
+def data_settings(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k in {f.name for f in dataclasses.fields(Config)}
+            and k not in SESSION_FIELDS}
+
+
+def check_folder(cfg: Config) -> None:
+    """Refuse a session whose episodes would not belong with those already in cfg.out_dir: another configuration
+    than the folder's config.json, or (sim) scene seeds that the folder already holds."""
+    path = cfg.out_dir / "config.json"
+    if path.is_file():
+        try:
+            was = data_settings(json.loads(path.read_text()))
+        except (OSError, ValueError) as e:
+            raise ConfigError(f"{path}: unreadable ({e}); move it or record into another --out") from None
+        now = data_settings(json.loads(json.dumps(dataclasses.asdict(cfg))))  # tuples as lists, as in the file
+        differ = [f"--{k.replace('_', '-')} {cli.shown(now.get(k))} (it has {cli.shown(was[k])})"
+                  for k in sorted(was) if was[k] is not None and was[k] != now.get(k)]  # None: an older file's unset
+        if differ:
+            raise ConfigError(f"{cfg.out_dir} holds episodes recorded otherwise ({path}): this session's "
+                              + "; ".join(differ) + ". Record into another --out, or with the folder's settings")
+    if cfg.sim and cfg.out_dir.is_dir():
+        held = sorted(recorded_seeds(cfg.out_dir))
+        clash = [s for s in held if cfg.seed <= s < cfg.seed + cfg.tries]
+        if clash:
+            raise ConfigError(f"{cfg.out_dir} already holds scene seeds {cli.shown(seed_ranges(held))}; attempts from "
+                              f"--seed {cfg.seed} would record {counted(len(clash), 'scene')} again: pass --seed "
+                              f"{held[-1] + 1}")
+
+
+def recorded_seeds(folder: Path) -> set[int]:
+    seeds: set[int] = set()
+    for path in find_episodes([folder]) if any(folder.glob("*.hdf5")) else []:
+        with Episode(path) as ep:
+            if "seed" in ep.attrs:
+                seeds.add(int(ep.attrs["seed"]))
+    return seeds
+
+
+def seed_ranges(seeds: Sequence[int]) -> list[str]:
+    """[0, 1, 2, 5] as ['0-2', '5']: the seeds a folder holds, short enough for an error message."""
+    out: list[str] = []
+    for s in seeds:
+        if out and int(out[-1].split("-")[-1]) == s - 1:
+            out[-1] = f"{out[-1].split('-')[0]}-{s}"
+        else:
+            out.append(str(s))
+    return out
+
+
+def record_session_config(cfg: Config) -> None:
+    """config.json (the folder's data settings, the first session's) if there is none; a line in sessions.jsonl
+    for every session, so what each added stays on record."""
+    extra = {"provenance": cli.provenance()}
+    if not (cfg.out_dir / "config.json").exists():
+        cli.save_config(cfg, cfg.out_dir, extra)
+    with open(cfg.out_dir / "sessions.jsonl", "a") as f:
+        f.write(json.dumps({**dataclasses.asdict(cfg), **extra, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+                + "\n")
+
+
+@contextlib.contextmanager
+def output_folder(cfg: Config) -> Iterator[None]:
+    """Create cfg.out_dir for the session; if the session ends with nothing in it (a robot that failed to start,
+    an interrupted first episode), the folder it made goes again."""
+    made = not cfg.out_dir.exists()
     try:
         cfg.out_dir.mkdir(parents=True, exist_ok=True)
-        return True
     except OSError as e:
-        print(f"error: cannot create output folder {cfg.out_dir}: {e.strerror or e}", file=sys.stderr)
-        return False
+        raise ConfigError(f"cannot create output folder {cfg.out_dir}: {e.strerror or e}") from None
+    try:
+        yield
+    finally:
+        if made and cfg.out_dir.is_dir() and not any(cfg.out_dir.iterdir()):
+            cfg.out_dir.rmdir()
 
 
 def measured_base(obs: dict, action: np.ndarray) -> np.ndarray:
@@ -306,38 +383,44 @@ def record_sim(cfg: Config) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     try:
-        if not prepare_out(cfg):
-            return 1
-        attrs = {"task": cfg.task, "layout": env.layout, "base_label": cfg.base_label}
-        if env.layout == "mobile" and not cfg.leaders:  # the yardstick for a policy's stops (evaluate.py)
-            attrs["park_error"] = list(env.park_bound)
-            attrs["park_push"] = list(env.push_bound)
-            attrs["drive_push"] = list(env.drive_push_bound)
-        label = measured_base if cfg.base_label == "measured" else None
         steps = cfg.episode_len or env.episode_len
-        if cfg.leaders:
-            with MobileAloha(load_config(cfg.config), followers=False, cameras=False, base=False) as leaders, \
-                    BaseKeys(sys.stdin.fileno() if sys.stdin.isatty() else None) as keys:
-                try:
-                    session = record_session(
-                        env, lambda obs: np.concatenate([leaders.leader_action(), keys.velocity()]), cfg, steps,
-                        {**attrs, "operator": "leaders"}, sim=True, realtime=True,
-                        before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony,
-                        label=label)
-                except BaseException:
-                    leaders.hold()  # limp leader arms would fall
-                    raise
-        else:
-            session = record_session(env, lambda obs: env.expert(), cfg, steps, attrs, sim=True, realtime=False,
-                                     label=label)
-        print(session.summary(cfg.task, cfg.out_dir, env.dt))
-        if session.successes < cfg.episodes:
-            print(f"error: only {session.successes} of {cfg.episodes} episodes succeeded in "
-                  f"{len(session.attempts)} attempts (--max-tries {cfg.tries})", file=sys.stderr)
-            return 1
-        return 0
+        cfg = replace(cfg, episode_len=steps, max_tries=cfg.tries, image_codec=cfg.image_codec or "png",
+                      park_error=tuple(env.park_bound) if env.layout == "mobile" and not cfg.leaders else None)
+        check_folder(cfg)
+        with output_folder(cfg):
+            return _record_sim(cfg, env, steps)
     finally:
         env.close()
+
+
+def _record_sim(cfg: Config, env: SimEnv, steps: int) -> int:
+    attrs = {"task": cfg.task, "layout": env.layout, "base_label": cfg.base_label}
+    if env.layout == "mobile" and not cfg.leaders:  # the yardstick for a policy's stops (evaluate.py)
+        attrs["park_error"] = list(env.park_bound)
+        attrs["park_push"] = list(env.push_bound)
+        attrs["drive_push"] = list(env.drive_push_bound)
+    label = measured_base if cfg.base_label == "measured" else None
+    if cfg.leaders:
+        with MobileAloha(load_config(cfg.config), followers=False, cameras=False, base=False) as leaders, \
+                BaseKeys(sys.stdin.fileno() if sys.stdin.isatty() else None) as keys:
+            try:
+                session = record_session(
+                    env, lambda obs: np.concatenate([leaders.leader_action(), keys.velocity()]), cfg, steps,
+                    {**attrs, "operator": "leaders"}, sim=True, realtime=True,
+                    before_episode=leaders.opening_ceremony, after_episode=leaders.closing_ceremony,
+                    label=label)
+            except BaseException:
+                leaders.hold()  # limp leader arms would fall
+                raise
+    else:
+        session = record_session(env, lambda obs: env.expert(), cfg, steps, attrs, sim=True, realtime=False,
+                                 label=label)
+    print(session.summary(cfg.task, cfg.out_dir, env.dt))
+    if session.successes < cfg.episodes:
+        print(f"error: only {session.successes} of {cfg.episodes} episodes succeeded in "
+              f"{len(session.attempts)} attempts (--max-tries {cfg.tries})", file=sys.stderr)
+        return 1
+    return 0
 
 
 # -----------------------------------------------------------------------------
@@ -346,8 +429,14 @@ def record_sim(cfg: Config) -> int:
 
 def record_real(cfg: Config) -> int:
     """Whole-body teleoperation: the leaders drive the followers, the operator backdrives the base."""
-    if not prepare_out(cfg):
-        return 1
+    cfg = replace(cfg, episode_len=cfg.episode_len or EPISODE_LEN, max_tries=cfg.tries,
+                  image_codec=cfg.image_codec or "jpeg")
+    check_folder(cfg)
+    with output_folder(cfg):
+        return _record_real(cfg)
+
+
+def _record_real(cfg: Config) -> int:
     with MobileAloha(load_config(cfg.config)) as aloha:
         measured = aloha.base is not None or aloha.wheels is not None
         if not measured:
@@ -356,7 +445,7 @@ def record_real(cfg: Config) -> int:
         attrs = {"task": cfg.task, "layout": "mobile" if measured else "static"}
         session = record_session(
             aloha, lambda obs: np.concatenate([aloha.leader_action(), obs["base_vel"]]), cfg,
-            cfg.episode_len or EPISODE_LEN, attrs, sim=False, realtime=True,
+            cfg.episode_len, attrs, sim=False, realtime=True,
             after_episode=aloha.closing_ceremony)
         print(session.summary(cfg.task, cfg.out_dir, aloha.dt))
         print("cameras: " + ", ".join(f"{name} {cam.frames} frames, {cam.stale} stale reads, {cam.dropped} dropped"
@@ -475,8 +564,9 @@ def build_parser() -> argparse.ArgumentParser:
                                             "or in the PyBullet sim (--sim) with the scripted expert or the real "
                                             "leader arms; replay an episode on the robot, or park the arms.")
     add = functools.partial(cli.add_field, p, Config)
+    positive = cli.at_least(1)
     add("task")
-    add("episodes")
+    add("episodes", type=positive)
     add("out", metavar="DIR")
     add("config", metavar="FILE")
     add("replay", metavar="FILE")
@@ -484,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("sim")
     add("leaders")
     add("seed")
-    add("image_size", metavar=("H", "W"))
+    add("image_size", metavar=("H", "W"), type=positive)
     add("cameras", choices=CAMERA_NAMES, metavar="CAM")
     add("park_error", metavar=("ALONG", "ACROSS", "YAW"))
     add("park_push", metavar=("ALONG", "ACROSS", "YAW"))
@@ -492,24 +582,31 @@ def build_parser() -> argparse.ArgumentParser:
     add("raw")
     add("image_codec", choices=("jpeg", "png"))
     add("keep_failed")
-    add("max_tries", metavar="M")
-    add("episode_len", metavar="T")
-    add("min_hz", metavar="HZ")
+    add("max_tries", metavar="M", type=positive)
+    add("episode_len", metavar="T", type=positive)
+    add("min_hz", metavar="HZ", type=cli.at_least(0.0, float))
     add("base_label", choices=("measured", "command"))
     add("on_fault", choices=("save", "discard"))
     return p
+
+
+ROBOT_ONLY = ("config", "min_hz", "on_fault")  # flags that the scripted expert in sim would silently ignore
+SIM_ONLY = ("seed", "image_size", "keep_failed", "base_label")  # and those the robot would
+
+
+def _given(args: argparse.Namespace, defaults: Config, names: Sequence[str]) -> str:
+    return ", ".join("--" + n.replace("_", "-") for n in names if getattr(args, n) != getattr(defaults, n))
 
 
 def parse_args(argv: Sequence[str] | None = None) -> Config:
     d = Config()
     p = build_parser()
     args = p.parse_args(argv)
-    for name in ("episodes", "max_tries", "episode_len"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            p.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
-    if min(args.image_size) < 1:
-        p.error(f"--image-size must be positive, got {args.image_size}")
+    flags = functools.partial(_given, args, d)
+    if args.sim and not args.leaders and flags(ROBOT_ONLY):
+        p.error(f"{flags(ROBOT_ONLY)}: only for the robot, or --sim --leaders")
+    if not args.sim and flags(SIM_ONLY):
+        p.error(f"{flags(SIM_ONLY)}: only for --sim")
     if args.leaders and not args.sim:
         p.error("--leaders drives the sim; add --sim (on the robot the leaders always drive)")
     if args.sim and (args.replay or args.sleep):

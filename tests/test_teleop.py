@@ -120,7 +120,8 @@ def test_episodes_without_a_verdict_are_kept(tmp_path):
     robot = FakeRobot(success=None)  # the real robot: the operator decides, so every episode counts
     session = teleop.record_session(robot, policy_for(robot), session_cfg(tmp_path, episodes=2), 5,
                                     {"task": "fake"}, sim=False, realtime=False)
-    assert session.successes == 2 and files_in(tmp_path) == ["config.json", "episode_0.hdf5", "episode_1.hdf5"]
+    assert session.successes == 2
+    assert files_in(tmp_path) == ["config.json", "episode_0.hdf5", "episode_1.hdf5", "sessions.jsonl"]
     assert json.loads((tmp_path / "config.json").read_text())["episodes"] == 2  # how the folder was recorded
     with Episode(tmp_path / "episode_1.hdf5") as ep:
         assert ep.sim is False and "success" not in ep.attrs and "seed" not in ep.attrs
@@ -139,7 +140,7 @@ def test_cli_keeps_failed_expert_episodes_when_asked(tmp_path):
     rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--max-tries", "2", "--seed", "4",
                       "--episode-len", "20", "--keep-failed", "--out", str(tmp_path), *TINY])
     assert rc == 1  # still fewer successes than asked for
-    assert files_in(tmp_path) == ["config.json", "episode_0.hdf5", "episode_1.hdf5"]
+    assert files_in(tmp_path) == ["config.json", "episode_0.hdf5", "episode_1.hdf5", "sessions.jsonl"]
     for i in range(2):
         with Episode(tmp_path / f"episode_{i}.hdf5") as ep:
             assert len(ep) == 20 and ep.attrs["success"] is False and ep.attrs["seed"] == 4 + i
@@ -164,7 +165,7 @@ def test_ctrl_c_drops_the_current_episode_and_keeps_finished_ones(tmp_path, monk
     monkeypatch.setattr(teleop, "SimEnv", sim_that_raises(KeyboardInterrupt(), seed=1, t=5))
     rc = teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "3", "--episode-len", "10",
                       "--keep-failed", "--out", str(tmp_path), *TINY])
-    assert rc == 130 and files_in(tmp_path) == ["config.json", "episode_0.hdf5"]
+    assert rc == 130 and files_in(tmp_path) == ["config.json", "episode_0.hdf5", "sessions.jsonl"]
     assert "interrupted" in capsys.readouterr().err
 
 
@@ -186,7 +187,7 @@ def test_unknown_task_is_named_with_the_valid_ones(tmp_path, capsys):
 def test_output_folder_that_cannot_be_created(tmp_path, capsys):
     (tmp_path / "file").write_text("")
     rc = teleop.main(["--sim", "--task", "transfer_cube", "--out", str(tmp_path / "file" / "out")])
-    assert rc == 1 and "cannot create output folder" in capsys.readouterr().err
+    assert rc == 2 and "cannot create output folder" in capsys.readouterr().err
 
 
 def test_real_robot_mode_without_a_robot_names_the_missing_port(tmp_path, capsys):
@@ -195,7 +196,7 @@ def test_real_robot_mode_without_a_robot_names_the_missing_port(tmp_path, capsys
     assert teleop.main(["--task", "t", "--out", str(tmp_path / "out"), "--config", str(config)]) == 1
     err = capsys.readouterr().err
     assert "follower_left arm" in err and "ttyDXL_nowhere" in err
-    assert files_in(tmp_path / "out") == []
+    assert not (tmp_path / "out").exists()  # a robot that failed to start leaves no empty folder behind
 
 
 # -----------------------------------------------------------------------------
@@ -212,7 +213,7 @@ def recorded(tmp_path_factory):
 def test_cli_records_successful_episodes(recorded):
     out, result = recorded
     assert result.returncode == 0, result.stderr
-    assert files_in(out) == ["config.json", "episode_0.hdf5", "episode_1.hdf5"]
+    assert files_in(out) == ["config.json", "episode_0.hdf5", "episode_1.hdf5", "sessions.jsonl"]
     assert "2/2 attempts succeeded" in result.stdout and "bytes" in result.stdout
     check = subprocess.run([sys.executable, "episodes.py", "check", out], cwd=REPO, capture_output=True,
                            text=True, timeout=60)
@@ -294,3 +295,37 @@ def test_parking_settings_are_for_the_sims_expert_only(args, message, capsys):
     assert message in capsys.readouterr().err
     cfg = teleop.parse_args(["--sim", "--park-push", "0.02", "0.08", "0.1", "--drive-push", "0.05", "0.1", "0.15"])
     assert cfg.park_push == (0.02, 0.08, 0.1) and cfg.park_error is None and cfg.drive_push == (0.05, 0.1, 0.15)
+
+
+def test_a_later_session_must_record_the_folders_configuration_on_new_scenes(tmp_path, capsys):
+    out = tmp_path / "data"
+    args = ["--sim", "--task", "transfer_cube", "--episodes", "1", "--out", str(out), *TINY]
+    assert teleop.main(args) == 0
+    config = (out / "config.json").read_text()
+    capsys.readouterr()
+    # another image size: these episodes would not be one dataset with the first
+    assert teleop.main([*args, "--image-size", "30", "40"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} holds episodes recorded otherwise" in err and "--image-size 30 40 (it has 24 32)" in err
+    # the same scenes again: refused, naming the seed to start from
+    assert teleop.main(args) == 2
+    assert "already holds scene seeds 0; attempts from --seed 0 would record 1 scene again: pass --seed 1" in \
+        capsys.readouterr().err
+    assert files_in(out) == ["config.json", "episode_0.hdf5", "sessions.jsonl"]  # nothing written by either
+    assert teleop.main([*args, "--seed", "1"]) == 0
+    assert (out / "config.json").read_text() == config  # still the folder's, the first session's
+    sessions = [json.loads(line) for line in (out / "sessions.jsonl").read_text().splitlines()]
+    assert [s["seed"] for s in sessions] == [0, 1] and "git_commit" in sessions[1]["provenance"]
+    recorded = json.loads(config)
+    assert recorded["image_codec"] == "png" and recorded["episode_len"] > 0 and recorded["max_tries"] == 7
+
+
+@pytest.mark.parametrize("flags,expected", [(["--sim", "--min-hz", "20"], "--min-hz: only for the robot"),
+                                            (["--sim", "--on-fault", "discard"], "--on-fault: only for the robot"),
+                                            (["--seed", "3"], "--seed: only for --sim"),
+                                            (["--image-size", "60", "80"], "--image-size: only for --sim"),
+                                            (["--episodes", "0"], "argument --episodes: must be at least 1")])
+def test_flags_of_the_other_mode_are_refused(flags, expected, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        teleop.parse_args(flags)
+    assert exit_.value.code == 2 and expected in capsys.readouterr().err

@@ -142,7 +142,8 @@ def test_a_fault_stops_the_base_holds_the_followers_and_keeps_a_valid_partial_ep
     assert check_episode(path) == []
     with Episode(path) as ep:
         assert ep.attrs["partial"] and "fault" in ep.attrs and 10 < len(ep) < 200
-    assert sorted(os.listdir(tmp_path / "out")) == ["config.json", "episode_0.hdf5"]  # no temporary file left
+    # no temporary file left
+    assert sorted(os.listdir(tmp_path / "out")) == ["config.json", "episode_0.hdf5", "sessions.jsonl"]
 
 
 def test_one_corrupted_reply_is_retried_and_the_episode_completes(rig, tmp_path):
