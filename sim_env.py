@@ -24,7 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
+from tqdm import tqdm
 
+import cli
 from episodes import CAMERA_NAMES, DT
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -1376,13 +1378,16 @@ def _expert_stats(task: str, seeds: range, cameras: tuple[str, ...], image_size)
     env = SimEnv(task, image_size=image_size, cameras=cameras)
     reached = np.zeros(len(env.task.stages), dtype=int)
     ok, steps, t0 = 0, 0, time.perf_counter()
-    for seed in seeds:
+    bar = tqdm(seeds, desc=task, unit="scene", leave=False)
+    for seed in bar:
         env.reset(seed=seed)
         for _ in range(env.episode_len):
             env.step(env.expert())
         steps += env.episode_len
         reached[:env.stage] += 1
         ok += env.success
+        bar.set_postfix(success=ok, refresh=False)
+    bar.close()
     env.close()
     return {"task": task, "episodes": len(seeds), "success": ok, "stages": dict(zip(env.task.stages,
             reached.tolist(), strict=True)), "ms_per_step": 1000 * (time.perf_counter() - t0) / steps}
@@ -1397,14 +1402,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the tasks as JSON")
     p = sub.add_parser("expert", help="success of the scripted expert over seeds (stage by stage)")
     p.add_argument("--task", default="all", help="a task, or all of them (default: %(default)s)")
-    p.add_argument("--seeds", type=int, default=50, help="scene seeds to run (default: %(default)s)")
-    p.add_argument("--start", type=int, default=0, help="first seed (default: %(default)s)")
+    p.add_argument("--trials", type=cli.at_least(1), default=50, help="scenes to run, one seed each (default: "
+                                                                      "%(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="first scene seed (default: %(default)s)")
     p.add_argument("--render", action="store_true", help="render the three cameras (to time a full step)")
-    p.add_argument("--image-size", type=int, nargs=2, default=(120, 160), metavar=("H", "W"),
-                   help="camera resolution with --render (default: %(default)s)")
+    p.add_argument("--image-size", type=cli.at_least(1), nargs=2, default=(120, 160), metavar=("H", "W"),
+                   help="camera resolution with --render (default: 120 160)")
     p = sub.add_parser("drift", help="open-loop replay error after a 180-degree, 1 m radius turn of the base")
-    p.add_argument("--replays", type=int, default=20, help="replays, each with other base noise (default: "
-                                                           "%(default)s)")
+    p.add_argument("--replays", type=cli.at_least(1), default=20, help="replays, each with other base noise "
+                                                                       "(default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="scene seed of the turn (default: %(default)s)")
     return ap
 
@@ -1430,7 +1436,7 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
         cams = CAMERA_NAMES if args.render else ()
         for name in names:
-            r = _expert_stats(name, range(args.start, args.start + args.seeds), cams, tuple(args.image_size))
+            r = _expert_stats(name, range(args.seed, args.seed + args.trials), cams, tuple(args.image_size))
             stages = "  ".join(f"{k} {v}/{r['episodes']}" for k, v in r["stages"].items())
             print(f"{name:<16} success {r['success']}/{r['episodes']}   {stages}   "
                   f"{r['ms_per_step']:.1f} ms/step{' with cameras' if args.render else ''}")

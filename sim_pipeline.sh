@@ -35,11 +35,17 @@ TRIALS=${TRIALS:-20}                 # evaluation trials, on scene seeds no demo
 TRAIN_ARGS=${TRAIN_ARGS:-}           # more cotrain.py flags
 EVAL_ARGS=${EVAL_ARGS:-}             # more evaluate.py flags
 EVAL_WORKERS=${EVAL_WORKERS:-2}      # trials run in this many processes at once (the same outcomes as one)
-OUT=${OUT:-runs/sim_pipeline}        # everything this script makes goes here, anew each run
+OUT=${OUT:-runs/sim_pipeline}        # everything this script makes goes here, anew each run: a folder it made
+                                     # before is emptied, any other non-empty one refused
 DATA=${DATA:-}                       # reuse the demonstrations of an earlier run (its OUT/data) instead of
                                      # recording them: for training seeds or ablations on the same data
 RESULTS=${RESULTS:-}                 # if set: where the results are copied
 
+MARK=.made_by_sim_pipeline           # in OUT: the folder is this script's to empty
+if [ -d "$OUT" ] && [ -n "$(ls -A "$OUT")" ] && [ ! -f "$OUT/$MARK" ]; then
+    echo "error: OUT=$OUT holds files this script did not make; it empties OUT on every run: give another OUT" >&2
+    exit 2
+fi
 data_given=$DATA
 if [ -n "$DATA" ]; then
     DATA=$(cd "$DATA" 2>/dev/null && pwd) || { echo "error: DATA=$data_given: no such folder" >&2; exit 2; }
@@ -58,9 +64,23 @@ if [ -n "$DATA" ]; then
     }
     check "$TASK" "$EPISODES"
     if [ -n "$STATIC_TASK" ]; then check static "$STATIC_EPISODES"; fi
+    # the settings the reused demonstrations were recorded with, for command.sh (not this script's defaults)
+    eval "$($PY - "$DATA/$TASK" <<'PY'
+import shlex, sys
+from episodes import Episode, find_episodes
+with Episode(find_episodes(sys.argv[1])[0]) as ep:
+    attrs, size, cams = ep.attrs, ep.image_shape[:2], ep.camera_names
+print(f"SIZE={shlex.quote(' '.join(map(str, size)))} CAMERAS={shlex.quote(' '.join(cams))}")
+for var, key in (("PARK_ERROR", "park_error"), ("PARK_PUSH", "park_push"), ("DRIVE_PUSH", "drive_push")):
+    if key in attrs and any(float(v) for v in attrs[key]):
+        print(f"{var}={shlex.quote(' '.join(f'{float(v):g}' for v in attrs[key]))}")
+PY
+)"
 fi
 rm -rf "$OUT"
 mkdir -p "$OUT"
+touch "$OUT/$MARK"
+echo "sim_pipeline: everything goes to $OUT${RESULTS:+, the results also to $RESULTS}" >&2
 data=${DATA:-$OUT/data}
 t0=$(date +%s)
 if [ -z "$DATA" ]; then

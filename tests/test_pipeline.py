@@ -84,14 +84,16 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
     assert set(json.loads((tmp_path / "res" / "times.json").read_text())) == {"collect_s", "train_s", "evaluate_s"}
 
     # DATA: a second training on the first run's demonstrations records nothing and says where they came from
-    again = {**env, "DATA": str(tmp_path / "run" / "data"), "SEED": "1", "OUT": str(tmp_path / "run2"),
-             "RESULTS": str(tmp_path / "res2")}
+    # (SIZE left to the script's default: command.sh must give the size the data was recorded at)
+    again = {**{k: v for k, v in env.items() if k != "SIZE"}, "DATA": str(tmp_path / "run" / "data"), "SEED": "1",
+             "OUT": str(tmp_path / "run2"), "RESULTS": str(tmp_path / "res2")}
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=again, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-3000:]
     assert not (tmp_path / "run2" / "data").exists() and (tmp_path / "run2" / "act" / "policy_last.ckpt").exists()
     assert json.loads((tmp_path / "res2" / "times.json").read_text())["collect_s"] is None
     command = (tmp_path / "res2" / "command.sh").read_text()
     assert "reused from DATA=" in command and "SEED=1" in command
+    assert "SIZE=24\\ 32 " in command and "CAMERAS=cam_high " in command, command
     assert (tmp_path / "res2" / "data.txt").read_text() == data  # the same demonstrations, named the same
     # ... and refuses data that is not what EPISODES says, before anything is trained or removed
     res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env={**again, "EPISODES": "3"},
@@ -103,3 +105,13 @@ def test_sim_pipeline_script_runs_an_experiment_and_copies_its_results(tmp_path)
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "lies inside OUT" in res.stderr
     assert (tmp_path / "run" / "data" / "transfer_cube" / "episode_0.hdf5").exists()
+
+
+def test_sim_pipeline_refuses_to_empty_a_folder_it_did_not_make(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("a user's own file")
+    env = {**os.environ, "PYTHON": sys.executable, "OUT": str(out)}
+    res = subprocess.run(["bash", "sim_pipeline.sh"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and f"OUT={out} holds files this script did not make" in res.stderr
+    assert (out / "notes.txt").read_text() == "a user's own file"

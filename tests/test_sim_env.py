@@ -436,7 +436,13 @@ def test_cli_list_and_expert():
     assert {r["task"] for r in rows} == set(TASKS)
     assert {r["layout"] for r in rows} == {"static", "mobile"}
     assert all(len(r["stages"]) >= 3 and r["episode_len"] > 0 for r in rows)
-    out = run_cli("expert", "--task", "transfer_cube", "--seeds", "1")
+    out = run_cli("expert", "--task", "transfer_cube", "--trials", "1")
     assert out.returncode == 0 and "success 1/1" in out.stdout, out.stdout + out.stderr
     out = run_cli("expert", "--task", "nope")
     assert out.returncode != 0 and "nope" in out.stderr
+
+
+def test_cli_expert_refuses_a_bad_size_or_count_in_one_line():
+    for flags in (["--render", "--image-size", "0", "0"], ["--trials", "0"]):
+        out = run_cli("expert", "--task", "transfer_cube", *flags)
+        assert out.returncode == 2 and "must be at least 1" in out.stderr and "Traceback" not in out.stderr
