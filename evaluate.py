@@ -26,18 +26,18 @@ There the policy runs in a worker thread, off the 50 Hz loop (BackgroundQueries;
 """
 
 import argparse
-import collections
 import functools
 import json
 import math
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
+import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -550,7 +550,7 @@ def evaluate_robot(policy: Policy, cfg: Config, judge=ask_stage, ready=wait_read
                 observations = robot_trial(aloha, policy, executor, episode_len, timing,
                                            lambda i=i: (judge(i, stage_names), len(stage_names)), background)
                 video = cfg.out_dir / f"trial_{i}.mp4" if i < cfg.videos else None
-                record = {"trial": i, **run_trial(observations, video)}
+                record = {"trial": i, **run_trial(observations, video, stage_names=stage_names)}
                 if video is not None:
                     record["video"] = video.name
                 records.append(record)
@@ -583,21 +583,76 @@ def replay_trial(env: SimEnv, actions: np.ndarray, seed: int, noise_seed: int | 
         yield obs
 
 
-def run_trial(observations: Iterator[dict], video: Path | None = None) -> dict:
-    """Run a trial to its end, streaming its camera frames into an mp4 if asked; returns its record."""
-    steps, last = -1, {}
+def run_trial(observations: Iterator[dict], video: Path | None = None, view: Callable[[], np.ndarray] | None = None,
+              stage_names: Sequence[str] = ()) -> dict:
+    """Run a trial to its end, streaming it into an mp4 if asked (video_frame: the outside `view`, where there is
+    one, beside the policy's cameras, under the step and stage, the outcome held for a second at the end);
+    returns its record."""
+    steps, last, shown = -1, {}, None
 
     def frames():
-        nonlocal steps, last
+        nonlocal steps, last, shown
         for obs in observations:
             steps, last = steps + 1, obs
-            yield obs["images"]
+            shown = (obs["images"], view() if view is not None else None)  # now: the sim is still at this step
+            yield video_frame(*shown, steps, int(obs.get("stage", 0)), stage_names)
+        if shown is not None:
+            stage = int(last.get("stage", 0))
+            outcome = "success" if last.get("success") else f"failed at {stage_label(stage, stage_names)}"
+            for _ in range(round(1 / DT)):
+                yield video_frame(*shown, steps, stage, stage_names, outcome)
 
     if video is None:
-        collections.deque(frames(), maxlen=0)
+        for obs in observations:
+            steps, last = steps + 1, obs
     else:
         write_mp4(frames(), video, fps=1 / DT)
     return {"stage": int(last["stage"]), "success": bool(last["success"]), "length": steps}
+
+
+VIDEO_HEIGHT = 240  # px of a video's camera panels (the outside view's height, sim_env.OUTSIDE_VIEW_SIZE)
+CAPTION = 24        # px of the caption strip above them
+
+
+def stage_label(stage: int, stage_names: Sequence[str]) -> str:
+    """The sub-task a trial is at: the first one not done yet."""
+    if stage < len(stage_names):
+        return stage_names[stage]
+    return "done" if stage_names else f"stage {stage}"
+
+
+def video_frame(images: Mapping[str, np.ndarray], outside: np.ndarray | None, t: int, stage: int,
+                stage_names: Sequence[str], outcome: str | None = None) -> np.ndarray:
+    """One frame of an evaluation video, for a person: the outside view at a readable size (where there is one)
+    beside a column of the policy's cameras at the resolution it sees (enlarged pixel for pixel, labelled),
+    under a caption of the step, the sub-task being attempted and, at the end, the outcome."""
+    cams = [(name, images[name]) for name in images]
+    h = outside.shape[0] if outside is not None else VIDEO_HEIGHT
+    cell = h // max(1, len(cams))
+    column = []
+    for name, img in cams:
+        scale = max(1, cell // img.shape[0])  # whole pixels; shrink only an image taller than its cell
+        big = cv2.resize(img, (img.shape[1] * scale, img.shape[0] * scale), interpolation=cv2.INTER_NEAREST) \
+            if img.shape[0] * scale <= cell else cv2.resize(img, (img.shape[1] * cell // img.shape[0], cell),
+                                                           interpolation=cv2.INTER_AREA)
+        big = big.copy()
+        cv2.putText(big, name, (3, 11), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 0), 1, cv2.LINE_AA)
+        column.append(big)
+    width = max((c.shape[1] for c in column), default=0)
+    column = [np.pad(c, ((0, 0), (0, width - c.shape[1]), (0, 0))) for c in column]
+    right = np.concatenate(column) if column else np.zeros((h, 0, 3), np.uint8)
+    right = np.pad(right, ((0, h - right.shape[0]), (0, 0), (0, 0)))
+    body = right if outside is None else np.hstack([outside, right])
+    bar = np.zeros((CAPTION, body.shape[1], 3), np.uint8)
+    cv2.putText(bar, f"step {t}  {stage_label(stage, stage_names)}", (6, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (255, 255, 255), 1, cv2.LINE_AA)
+    if outcome is not None:
+        colour = (80, 220, 80) if outcome == "success" else (240, 80, 80)
+        size = cv2.getTextSize(outcome, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)[0][0]
+        cv2.putText(bar, outcome, (body.shape[1] - size - 6, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1,
+                    cv2.LINE_AA)
+    frame = np.vstack([bar, body])
+    return np.pad(frame, ((0, frame.shape[0] % 2), (0, frame.shape[1] % 2), (0, 0)))  # H.264 wants even sides
 
 
 def trial_seeds(start: int, n: int, exclude: set[int]) -> list[int]:
@@ -624,21 +679,22 @@ def make_executor(policy: Policy, cfg: Config) -> ChunkExecutor:
                          cfg.ensemble_m)
 
 
-def _trial_record(i: int, info: dict, observations: Iterator[dict], video: Path | None) -> dict:
-    outcome = run_trial(observations, video)  # first: a trial may add to its info as it ends
+def _trial_record(i: int, info: dict, observations: Iterator[dict], video: Path | None, env: SimEnv) -> dict:
+    outcome = run_trial(observations, video, env.outside_view, env.task.stages)  # first: a trial may add to its
+    # info as it ends
     record = {"trial": i, **info, **outcome}
     if video is not None:
         record["video"] = video.name
     return record
 
 
-def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]]) -> list[dict]:
+def _run_trials(cfg: Config, trials: list[tuple[dict, Iterator[dict]]], env: SimEnv) -> list[dict]:
     """Run (info, observations) trials in order, with a progress bar; the first cfg.videos get an mp4 each."""
     records = []
     bar = tqdm(trials, desc=cfg.task, unit="trial")
     for i, (info, observations) in enumerate(bar):
         video = cfg.out_dir / f"trial_{i}_seed_{info['seed']}.mp4" if i < cfg.videos else None
-        records.append(_trial_record(i, info, observations, video))
+        records.append(_trial_record(i, info, observations, video, env))
         bar.set_postfix({"success": sum(r["success"] for r in records)}, refresh=False)
     bar.close()
     return records
@@ -700,7 +756,7 @@ def _worker_trial(i: int, seed: int) -> tuple[dict, list[float], list[float]]:
     info, observations = _worker.trial(i, seed)
     cfg = _worker.cfg
     video = cfg.out_dir / f"trial_{i}_seed_{seed}.mp4" if i < cfg.videos else None
-    record = _trial_record(i, info, observations, video)
+    record = _trial_record(i, info, observations, video, _worker.env)
     timing, _worker.timing = _worker.timing, Timing()
     return record, timing.queries, timing.steps
 
@@ -766,7 +822,7 @@ def evaluate_policy(policy: Policy, cfg: Config) -> dict:
     else:
         runner = SimTrials(policy, cfg, seeds[0])
         try:
-            records = _run_trials(cfg, [runner.trial(i, s) for i, s in enumerate(seeds)])
+            records = _run_trials(cfg, [runner.trial(i, s) for i, s in enumerate(seeds)], runner.env)
             timing = runner.timing
         finally:
             runner.close()
@@ -811,7 +867,7 @@ def replay_episode(cfg: Config) -> dict:
         timing = Timing()
         trials = [({"seed": seed, "noise_seed": "recorded" if n is None else n},
                    replay_trial(env, actions, seed, n, timing, attrs.get("pushes", ()))) for n in noise_seeds]
-        records = _run_trials(cfg, trials)
+        records = _run_trials(cfg, trials, env)
         stage_names = env.task.stages
     finally:
         env.close()

@@ -302,6 +302,8 @@ class BaseModel:
 # open_drawer expert, tests/test_teleop.py checks it.
 BASE_DELAY = 9
 
+OUTSIDE_VIEW_SIZE = (240, 320)  # (H, W) of SimEnv.outside_view, the camera of evaluation videos for people
+
 
 class Frames(Mapping):
     """An observation's camera images, each rendered when first read and kept (SimEnv's lazy_images).
@@ -376,6 +378,7 @@ class SimEnv:
         self.t = 0
         self.stage = 0
         self._resets = 0
+        self._outside: tuple | None = None  # outside_view's camera for the episode: (reset count, eye, target)
 
     def now(self) -> tuple[int, int]:
         """(episode, step): which state of the world an observation belongs to."""
@@ -659,10 +662,34 @@ class SimEnv:
 
     def render(self, cam: str) -> np.ndarray:
         """H x W x 3 uint8 RGB from the CPU TinyRenderer, shadows off."""
-        h, w = self.image_size
-        eye, target, up, fov = self.camera_pose(cam)
+        return self._render(*self.camera_pose(cam), self.image_size)
+
+    def outside_view(self, size: tuple[int, int] = OUTSIDE_VIEW_SIZE) -> np.ndarray:
+        """An image for a person watching, not for a policy: a camera fixed in the world for the episode, above
+        and to one side, that sees the base's start and the task's goal together (mobile) or the whole table."""
+        if self._outside is None or self._outside[0] != self._resets:
+            if self.layout == "mobile":
+                x, y, yaw = self.task.base_start
+                start, goal = np.array([x, y]), self.task.park_goal(self)
+                goal = start + 1.5 * np.array([math.cos(yaw), math.sin(yaw)]) if goal is None else np.asarray(goal[:2])
+                target = np.append((start + goal) / 2, 0.45)
+                line = goal - start
+                span = float(np.linalg.norm(line))
+                side = np.array([-line[1], line[0]]) / max(span, 1e-6)  # to the left of the way from start to goal
+                back = -line / max(span, 1e-6)
+                eye = target + np.append((0.9 * side + 0.4 * back) * (0.7 * span + 0.9), 0.7 * span + 0.8)
+            else:
+                target = np.array([0.0, 0.0, TABLE_HEIGHT])
+                eye = np.array([0.75, -0.75, TABLE_HEIGHT + 0.8])
+            self._outside = (self._resets, eye, target)
+        _, eye, target = self._outside
+        return self._render(eye, target, np.array([0.0, 0.0, 1.0]), 60.0, size, far=30.0)
+
+    def _render(self, eye: np.ndarray, target: np.ndarray, up: np.ndarray, fov: float,
+                size: tuple[int, int], far: float = 6.0) -> np.ndarray:
+        h, w = size
         view = pb.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist(), physicsClientId=self.client)
-        proj = pb.computeProjectionMatrixFOV(fov, w / h, 0.02, 6.0, physicsClientId=self.client)
+        proj = pb.computeProjectionMatrixFOV(fov, w / h, 0.02, far, physicsClientId=self.client)
         img = pb.getCameraImage(w, h, view, proj, renderer=pb.ER_TINY_RENDERER, shadow=0,
                                 flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=self.client)[2]
         return np.asarray(img, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()

@@ -371,8 +371,30 @@ def test_rollouts_write_results_on_unseen_seeds(policy, tmp_path):
     ok, frame = capture.read()
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
     capture.release()
-    assert ok and frame.shape == (H, 2 * W, 3)  # the two cameras side by side
-    assert count == trials[0]["length"] + 1     # the first observation and one after each step
+    scale = (evaluate.VIDEO_HEIGHT // 2) // H  # two cameras in a column beside the outside view, whole pixels
+    assert ok and frame.shape == (evaluate.CAPTION + evaluate.VIDEO_HEIGHT, 320 + scale * W, 3)
+    # the first observation, one after each step, then the outcome held for a second
+    assert count == trials[0]["length"] + 1 + 50
+
+
+def test_a_video_frame_shows_the_outside_view_the_policys_pixels_and_the_stage():
+    rng = np.random.default_rng(0)
+    outside = rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    cam = rng.integers(0, 255, (60, 80, 3), dtype=np.uint8)
+    frame = evaluate.video_frame({"cam_high": cam}, outside, 7, 1, ["navigate", "grasp"])
+    top = evaluate.CAPTION
+    assert frame.shape == (top + 240, 320 + 4 * 80, 3)
+    assert np.array_equal(frame[top:, :320], outside)  # the outside view as rendered
+    panel = frame[top + 20:, 320:]  # below the camera's label: the policy's pixels, each a 4x4 block
+    assert np.array_equal(panel, np.repeat(np.repeat(cam, 4, 0), 4, 1)[20:])
+    ended = evaluate.video_frame({"cam_high": cam}, outside, 7, 1, ["navigate", "grasp"], "failed at grasp")
+    caption, caption_end = frame[:top], ended[:top]
+    assert caption.any() and not np.array_equal(caption, caption_end)  # the outcome is drawn
+    assert caption_end[..., 0].astype(int).sum() > caption_end[..., 1].astype(int).sum()  # in red
+    assert evaluate.stage_label(2, ["navigate", "grasp"]) == "done"
+    # three cameras of 120x160 shrink to fit the column's cells; every side stays even, as H.264 needs
+    frame = evaluate.video_frame({c: np.zeros((120, 160, 3), np.uint8) for c in "abc"}, None, 0, 0, ["x"])
+    assert frame.shape[0] % 2 == 0 and frame.shape[1] % 2 == 0 and frame.shape[0] >= 240
 
 
 def untrained_checkpoint(path: Path, task: str, size=(H, W)) -> Path:
