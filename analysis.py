@@ -160,7 +160,7 @@ def hand_kind(closest_m: Sequence[float], touched: bool) -> str:
     return "touched" if touched else "near" if d <= NEAR else "missed" if d <= FAR else "elsewhere"
 
 
-def miss_trial(env: SimEnv, policy, executor: ChunkExecutor, seed: int, max_steps: int) -> dict:
+def miss_trial(env: SimEnv, policy, executor: ChunkExecutor, seed: int, episode_len: int) -> dict:
     """One trial, as evaluate.py runs it, recording each hand's closest approach to its handle's grip point
     in the cabinet's frame (x out of the drawer front toward the robot, y along it, z up) from the stop
     until the grasp: that says whether a failed grasp misjudged the handles' place or closed badly on them."""
@@ -168,7 +168,7 @@ def miss_trial(env: SimEnv, policy, executor: ChunkExecutor, seed: int, max_step
     best: dict[str, np.ndarray | None] = {s: None for s in SIDES}
     touched = {s: False for s in SIDES}
     stage = 0
-    for obs in policy_trial(env, policy, executor, seed, max_steps, Timing(), None):
+    for obs in policy_trial(env, policy, executor, seed, episode_len, Timing(), None):
         stage = int(obs["stage"])
         if stage != GRASP:
             continue
@@ -183,7 +183,7 @@ def miss_trial(env: SimEnv, policy, executor: ChunkExecutor, seed: int, max_step
     return {"seed": seed, "stage": stage, "hands": hands}
 
 
-def record_misses(ckpt: str, seeds: range, max_steps: int | None = None) -> list[dict]:
+def record_misses(ckpt: str, seeds: range, episode_len: int | None = None) -> list[dict]:
     """A checkpoint's trials on `seeds` with the default chunk execution, in one process (the outcomes of
     evaluate.py's, which runs each seed's trial the same way in any worker)."""
     import torch  # only a rerun needs the policy: the other analyses read files alone
@@ -196,7 +196,7 @@ def record_misses(ckpt: str, seeds: range, max_steps: int | None = None) -> list
                  lazy_images=True)
     executor = ChunkExecutor(policy.chunk_size, None, False, SIM_BASE_DELAY)
     try:
-        return [miss_trial(env, policy, executor, s, max_steps or env.episode_len) for s in seeds]
+        return [miss_trial(env, policy, executor, s, episode_len or env.episode_len) for s in seeds]
     finally:
         env.close()
 
@@ -269,7 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     pg.add_argument("--out", type=Path, help="with --ckpt: where the trials' records go (JSON)")
     pg.add_argument("--seeds", type=int, nargs=2, default=(100000, 100100), metavar=("FIRST", "END"),
                     help="with --ckpt: scene seeds FIRST..END-1 (default: the notes' 100 unseen seeds)")
-    pg.add_argument("--max-steps", type=int, help="with --ckpt: a trial's steps (default: the task's episode)")
+    pg.add_argument("--episode-len", type=int, help="with --ckpt: a trial's steps (default: the task's episode)")
     pg.add_argument("--results", help="the evaluation's run folder, for where each trial's base stopped")
     args = p.parse_args(argv)
     try:
@@ -283,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.ckpt:
                 if args.out is None:
                     raise ValueError("grasp-misses --ckpt needs --out")
-                records = record_misses(args.ckpt, range(*args.seeds), args.max_steps)
+                records = record_misses(args.ckpt, range(*args.seeds), args.episode_len)
                 tmp = args.out.with_name(f".{args.out.name}.tmp")
                 tmp.write_text(json.dumps(records, indent=1))
                 os.replace(tmp, args.out)

@@ -259,7 +259,8 @@ def test_grasp_misses_reruns_a_checkpoint_and_writes_its_record(tmp_path, capsys
 
     ckpt = untrained_checkpoint(tmp_path / "policy.ckpt", "open_drawer")
     out = tmp_path / "misses.json"
-    args = ["grasp-misses", "--ckpt", str(ckpt), "--seeds", "100000", "100002", "--max-steps", "20", "--out", str(out)]
+    args = ["grasp-misses", "--ckpt", str(ckpt), "--seeds", "100000", "100002", "--episode-len", "20",
+            "--out", str(out)]
     assert analysis.main(args) == 0
     records = json.loads(out.read_text())
     assert records == [{"seed": s, "stage": 0, "hands": {"left": None, "right": None}} for s in (100000, 100001)]
