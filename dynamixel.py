@@ -12,7 +12,7 @@ the port and the meaning of every error; plus the units of positions, velocities
 import contextlib
 import math
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 
 import serial
 
@@ -27,7 +27,19 @@ except ImportError:  # Windows
 
 BROADCAST_ID = 0xFE
 READ_TIMEOUT = 0.05  # s a servo has to answer before it counts as silent (replies take about 1 ms at 1 Mbps)
+# s a write may take before the port counts as failed. It only catches a port that takes no bytes: pyserial checks
+# it after the bytes have gone out too, so a thread that a loaded machine kept from the CPU for longer than this
+# sees a write that succeeded fail (at 1 s it did, under a training on both cores); a silent port's reads time
+# out long before.
+WRITE_TIMEOUT = 10.0
 HEADER = b"\xff\xff\xfd\x00"  # FF FF FD, then a reserved 00
+# Ports whose read deadlines count on another clock than time.monotonic: port -> f(bus) -> the clock of that bus.
+# Only an emulated servo chain (tests/emulators.py) registers one. Its servos answer from a thread of this process
+# through a pty, whose bytes the kernel hands on from a worker thread of its own, and on a loaded machine either
+# may wait longer than a servo's timeout; so its clock stands still from a packet's sending (DynamixelBus.sent)
+# until its answer has been read (DynamixelBus.received), and a servo counts as silent only once the emulator has
+# had its turn and said nothing. A real port has none.
+PORT_CLOCKS: dict[str, Callable[["DynamixelBus"], Callable[[], float]]] = {}
 
 PING, READ, WRITE, REBOOT, SYNC_READ, SYNC_WRITE = 0x01, 0x02, 0x03, 0x08, 0x82, 0x83
 STATUS = 0x55  # the instruction byte of every status (reply) packet
@@ -213,8 +225,11 @@ class DynamixelBus:
     def __init__(self, port: str, baudrate: int = 1_000_000, timeout: float = READ_TIMEOUT, retries: int = 2):
         self.port, self.baudrate, self.timeout, self.retries = port, baudrate, timeout, retries
         self._poll = min(timeout, 0.005)  # serial read granularity; the deadline is checked between reads
-        self.ser = serial.Serial(port, baudrate, timeout=self._poll, write_timeout=1.0)
+        self.ser = serial.Serial(port, baudrate, timeout=self._poll, write_timeout=WRITE_TIMEOUT)
         self._rx = bytearray()
+        self.sent = self.received = 0  # bytes written to the port and read from it
+        clock = PORT_CLOCKS.get(port)
+        self._clock = clock(self) if clock else time.monotonic  # what the read deadlines count on
 
     def close(self) -> None:
         self.ser.close()
@@ -279,7 +294,7 @@ class DynamixelBus:
         found: dict[int, int] = {}
         with self._port_errors(None):
             self._flush()
-            self.ser.write(make_packet(BROADCAST_ID, PING))
+            self._send(make_packet(BROADCAST_ID, PING))
             while True:
                 try:
                     sid, error, data = parse_status(self._read_packet(BROADCAST_ID))
@@ -319,7 +334,7 @@ class DynamixelBus:
             if attempt:
                 self._drain()
             self._flush()
-            self.ser.write(packet)
+            self._send(packet)
             if not reply_ids:
                 self.ser.flush()
                 return {}
@@ -352,8 +367,8 @@ class DynamixelBus:
 
     def _read_packet(self, waiting_for: int) -> bytes:
         """The next whole packet from the port; raise on silence (DynamixelError) or on garbage (_CorruptReply)."""
-        deadline = time.monotonic() + self.timeout
-        got_bytes = False
+        deadline = self._clock() + self.timeout
+        got_bytes = last_look = False
         while True:
             start = self._rx.find(HEADER)
             if start > 0:
@@ -374,14 +389,32 @@ class DynamixelBus:
                 need = 7 + length - len(self._rx)
             elif start >= 0:
                 need = 7 - len(self._rx)
-            if time.monotonic() > deadline:
+            if self._clock() > deadline:
+                # the deadline is on the servo's answer, not on how soon this process got to read it: a reply
+                # that arrived in time while this thread waited for the CPU is in the port's buffer, so take what
+                # is there once more before calling the servo silent
+                waiting = 0 if last_look else self.ser.in_waiting
+                last_look = True
+                if waiting:
+                    self._rx += self._take(waiting)
+                    got_bytes = True
+                    continue
                 if got_bytes:
                     raise _CorruptReply("incomplete or headerless reply", waiting_for)
                 raise DynamixelError(f"servo {waiting_for} on {self.port}: no answer within {self.timeout * 1e3:.0f} "
                                      "ms (powered? right ID and baud rate?)", servo_id=waiting_for, port=self.port)
-            chunk = self.ser.read(need)
+            chunk = self._take(need)
             got_bytes |= bool(chunk)
             self._rx += chunk
+
+    def _send(self, packet: bytes) -> None:
+        self.sent += self.ser.write(packet) or 0
+
+    def _take(self, size: int) -> bytes:
+        """Up to `size` bytes, as soon as they are there or after the poll interval."""
+        chunk = self.ser.read(size)
+        self.received += len(chunk)
+        return chunk
 
     def _flush(self) -> None:
         """Drop stale input so a late reply to an earlier packet is never taken for this one's."""
@@ -390,7 +423,7 @@ class DynamixelBus:
 
     def _drain(self) -> None:
         """Before a retry: wait until the other servos' replies to the failed attempt have stopped coming."""
-        while self.ser.read(4096):
+        while self._take(4096):
             pass
 
     def _check_error(self, dxl_id: int, error: int, data: bytes, allow_alert: bool) -> None:

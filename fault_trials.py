@@ -33,7 +33,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -44,7 +43,7 @@ import numpy as np
 
 import dynamixel
 import robot
-from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter, check_episode
+from episodes import CAMERA_NAMES, Episode, EpisodeError, EpisodeWriter, check_episode, counted
 
 
 class Hang(BaseException):
@@ -320,20 +319,27 @@ import fault_trials, teleop
 from tests.emulators import EmulatedRig
 out = Path(sys.argv[1])
 (out.parent / (out.name + "_rig")).mkdir(parents=True)
-with EmulatedRig(out.parent / (out.name + "_rig")) as rig:
+with EmulatedRig(out.parent / (out.name + "_rig"), video_seconds=120) as rig:  # outlasting a slow loop's 3 episodes
     rig.operate(fault_trials._leaders, fault_trials._push)
     config = rig.write_config(out.parent / (out.name + "_robot.json"))
     sys.exit(teleop.main(["--task", "kill", "--out", str(out), "--config", str(config), "--episodes", "3",
-                          "--episode-len", "100"]))
+                          "--episode-len", "100", "--min-hz", "0"]))
 """
 
 
-def _record(out: Path, on_robot: bool = False) -> subprocess.Popen:
+def _record(out: Path, on_robot: bool = False, log: Path | None = None) -> subprocess.Popen:
+    """Start a recording into `out`; its stderr goes to `log` (or nowhere)."""
     command = (["-c", _ROBOT_RECORDING, str(out)] if on_robot else
                ["teleop.py", "--sim", "--task", "transfer_cube", "--episodes", "4", "--out", str(out),
                 "--image-size", "24", "32", "--cameras", "cam_high"])
-    return subprocess.Popen([sys.executable, *command], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    with open(log or os.devnull, "wb") as err:
+        return subprocess.Popen([sys.executable, *command], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+
+
+def _tail(path: Path, lines: int = 20) -> str:
+    """The last lines of a log, progress bars' carriage returns taken as line ends."""
+    text = path.read_text(errors="replace").replace("\r", "\n") if path.exists() else ""
+    return "\n".join([line for line in text.splitlines() if line.strip()][-lines:])
 
 
 def kill_trials(trials: int, seed: int, on_robot: bool = False) -> dict:
@@ -342,16 +348,16 @@ def kill_trials(trials: int, seed: int, on_robot: bool = False) -> dict:
     rng = np.random.default_rng(seed)
     what = "teleop.py on the emulated robot" if on_robot else "teleop.py --sim"
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        proc = _record(Path(tmp) / "full", on_robot)
+        start, log = time.perf_counter(), Path(tmp) / "full.log"
+        proc = _record(Path(tmp) / "full", on_robot, log)
         try:
             rc = proc.wait(timeout=300)  # how long an unkilled recording takes
         except subprocess.TimeoutExpired:
             proc.kill()
             raise RuntimeError(f"{what}: an unkilled recording did not finish within 300 s") from None
         duration = time.perf_counter() - start
-        if not list((Path(tmp) / "full").glob("*.hdf5")):
-            raise RuntimeError(f"{what} recorded nothing without being killed (exit status {rc})")
+        if rc != 0 or not list((Path(tmp) / "full").glob("*.hdf5")):  # no duration to draw the kills over
+            raise RuntimeError(f"{what}: the unkilled recording failed (exit status {rc}):\n{_tail(log)}")
         counts = {"trials": trials, "episodes_left": 0, "corrupt": 0, "temporary_files_left": 0}
         examples: list[str] = []
         for i in range(trials):
@@ -397,60 +403,30 @@ def _push(t: float) -> tuple[float, float]:
     return 0.2, 0.1
 
 
-@contextlib.contextmanager
-def _cameras_seen(cameras: list) -> Iterator[None]:
-    """Collect every robot.Camera opened inside, to know when it opened and when its frames stopped."""
-    original = robot.Camera
-
-    class Seen(original):
-        def __init__(self, *args, **kwargs):
-            self.opened_at = time.monotonic()  # a video file plays from its opening
-            super().__init__(*args, **kwargs)
-            cameras.append(self)
-
-    robot.Camera = Seen
-    try:
-        yield
-    finally:
-        robot.Camera = original
-
-
 def _teleop(rig, folder: Path, steps: int, cameras: list) -> tuple[int, str]:
-    """One recording with teleop.py in this process, against the rig; (exit status, what it printed to stderr)."""
+    """One recording with teleop.py in this process, against the rig; (exit status, what it printed to stderr).
+    `cameras` collects the cameras it opens (tests.emulators.cameras_opened: each can be ended on cue)."""
     import io
 
     import teleop
+    from tests.emulators import cameras_opened
     config = rig.write_config(folder / "robot.json")
     err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()), _cameras_seen(cameras):
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()), cameras_opened(cameras):
         rc = teleop.main(["--task", "unplug", "--out", str(folder / "out"), "--config", str(config),
-                          "--episodes", "1", "--episode-len", str(steps)])
+                          "--episodes", "1", "--episode-len", str(steps), "--min-hz", "0"])
     return rc, err.getvalue()
 
 
-def _start_lead(folder: Path, steps: int) -> float:
-    """Seconds from opening the cameras to the start of teleoperation (the opening ceremony), from one
-    unfaulted recording: a camera's video must outlast it to end mid-episode."""
-    from tests.emulators import EmulatedRig
-    cameras: list = []
-    folder.mkdir(parents=True)
-    with EmulatedRig(folder) as rig:
-        started: dict[str, float] = {}
-        threading.Thread(target=lambda: rig.started.wait() and started.setdefault("t", time.monotonic()),
-                         daemon=True).start()
-        rig.operate(_leaders, _push)
-        rc, err = _teleop(rig, folder, steps, cameras)
-    if rc != 0 or "t" not in started or not cameras:
-        raise RuntimeError(f"an unfaulted recording on the emulated robot failed (exit status {rc}):\n{err}")
-    return started["t"] - cameras[0].opened_at
-
-
-def unplug_trial(kind: str, at: float, lead: float, rng: np.random.Generator, folder: Path, steps: int) -> dict:
-    """Record one episode on a fresh emulated robot and unplug `kind` `at` s into teleoperation."""
+def unplug_trial(kind: str, at: float, rng: np.random.Generator, folder: Path, steps: int) -> dict:
+    """Record one episode on a fresh emulated robot and unplug `kind` `at` s into teleoperation (the rig's time:
+    at its step at / DT, however fast the machine runs the loop)."""
     from tests.emulators import EmulatedRig
     camera = str(rng.choice(CAMERA_NAMES))
-    with EmulatedRig(folder, video_seconds={camera: lead + at} if kind == "camera" else 30) as rig:
+    # the videos play in wall-clock time from their opening: long enough for a loop ten times slower than 50 Hz
+    with EmulatedRig(folder, video_seconds=10 + 10 * steps * robot.DT) as rig:
         onset: dict[str, float] = {}
+        cameras: list = []
         if kind == "servo USB adapter":
             arm = str(rng.choice(ARMS))
             pull, device = rig.arms[arm].unplug, f"{arm} arm: serial port {rig.arms[arm].port} failed"
@@ -460,17 +436,17 @@ def unplug_trial(kind: str, at: float, lead: float, rng: np.random.Generator, fo
             device = f"{arm} arm: servo {first} on {rig.arms[arm].port}: no answer"
         elif kind == "CAN adapter":
             pull, device = rig.tracer.unplug, f"Tracer on {rig.channel}: the CAN interface failed"
-        else:
-            pull, device = None, f"camera {camera} ("
+        else:  # its video ends there and then
+            pull = lambda: next(c for c in cameras if c.name == camera).end()  # noqa: E731
+            device = f"camera {camera} ("
 
         def fault() -> None:
             pull()
             onset["t"] = time.monotonic()  # once pulled: an adapter's port closes when its emulator has stopped
 
-        rig.operate(_leaders, _push, faults=[(at, fault)] if pull else [])
-        cameras: list = []
+        rig.operate(_leaders, _push, faults=[(at, fault)])
         rc, err = _teleop(rig, folder, steps, cameras)
-        if kind == "camera":
+        if kind == "camera":  # known when the camera's thread finds its reads failing
             onset["t"] = next((c.failed_at for c in cameras if c.name == camera and c.failed_at), None)
         received = zip(rig.tracer.command_times, rig.tracer.commands, strict=False)  # one may land between appends
         zeros = [t for t, c in received if c == (0.0, 0.0) and onset.get("t") is not None and t >= onset["t"]]
@@ -494,15 +470,12 @@ def unplug_trials(trials: int, seed: int, steps: int = 300) -> dict:
     when the driver can know of the unplug (KNOWN_AFTER_STEPS)."""
     rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory() as tmp:
-        lead = _start_lead(Path(tmp) / "calibration", steps)
         rows = []
         for i in range(trials):
             kind = UNPLUGS[i % len(UNPLUGS)]
             (Path(tmp) / f"trial_{i}").mkdir()
             at = float(rng.uniform(0.1, 0.8) * steps * robot.DT)
-            if kind == "camera":  # its video must outlast the opening ceremony, whose length varies a little
-                at = max(at, 1.0)
-            rows.append(unplug_trial(kind, at, lead, rng, Path(tmp) / f"trial_{i}", steps))
+            rows.append(unplug_trial(kind, at, rng, Path(tmp) / f"trial_{i}", steps))
     summary = {}
     for kind in UNPLUGS:
         mine = [r for r in rows if r["kind"] == kind]
@@ -513,8 +486,8 @@ def unplug_trials(trials: int, seed: int, steps: int = 300) -> dict:
                          "zero_commands": len(steps_to_zero), "known_after_steps": known,
                          "within_one_step": sum(s <= known + 1.0 for s in steps_to_zero),
                          "max_steps_to_zero": max(steps_to_zero, default=None)}
-    return {"target": "unplug mid-episode on the emulated robot", "episode_steps": steps, "start_lead_s": lead,
-            "summary": summary, "trials": rows}
+    return {"target": "unplug mid-episode on the emulated robot", "episode_steps": steps, "summary": summary,
+            "trials": rows}
 
 
 # -----------------------------------------------------------------------------
@@ -537,26 +510,29 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--cases", type=int, default=10_000, help="cases per target (default: %(default)s)")
     f.add_argument("--seed", type=int, default=0, help="seeds the cases (default: %(default)s)")
     f.add_argument("--case-timeout", type=float, default=5.0, help="seconds before a case counts as a hang")
-    f.add_argument("--json", help="also write the results to this file, as JSON")
+    f.add_argument("--out", metavar="FILE", help="also write the results to this file, as JSON")
     k = sub.add_parser("kill", help="kill -9 of a sim recording at random moments; count corrupt files left")
     k.add_argument("--trials", type=int, default=50, help="kills (default: %(default)s)")
     k.add_argument("--seed", type=int, default=0, help="seeds the moments (default: %(default)s)")
     k.add_argument("--robot", action="store_true", help="record on the emulated robot instead of in sim")
+    k.add_argument("--out", metavar="FILE", help="also write the results to this file, as JSON")
     u = sub.add_parser("unplug", help="unplug a servo adapter or cable, the CAN adapter or a camera mid-episode "
                                       "on the emulated robot")
     u.add_argument("--trials", type=int, default=40, help="recordings, the devices in turn (default: %(default)s)")
     u.add_argument("--seed", type=int, default=0, help="seeds the moments and the devices (default: %(default)s)")
-    u.add_argument("--json", help="also write every trial's record to this file")
+    u.add_argument("--out", metavar="FILE", help="also write the results, every trial's record with them, to this "
+                                                 "file, as JSON")
     args = p.parse_args(argv)
     if args.trial == "unplug":
         r = unplug_trials(args.trials, args.seed)
-        if args.json:
-            Path(args.json).write_text(json.dumps(r, indent=2))
-        print(f"{r['target']}: {args.trials} trials, {r['episode_steps']}-step episodes")
+        if args.out:
+            Path(args.out).write_text(json.dumps(r, indent=2))
+        print(f"{r['target']}: {counted(args.trials, 'trial')}, {r['episode_steps']}-step episodes")
         ok = True
         for kind, c in r["summary"].items():
+            known = f"{c['known_after_steps']:g} step" + ("" if c["known_after_steps"] == 1 else "s")
             zero = (f"zero base command in {c['zero_commands']}/{c['trials']}, within one control step of when "
-                    f"the driver can know ({c['known_after_steps']:g} steps) in {c['within_one_step']} "
+                    f"the driver can know ({known}) in {c['within_one_step']} "
                     f"(max {c['max_steps_to_zero']:.2f} steps after the unplug)" if c["zero_commands"]
                     else "no zero command can reach the base (its own 0.5 s timeout stops it)")
             print(f"  {kind}: device named {c['named']}/{c['trials']}, partial episode saved "
@@ -569,19 +545,22 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if ok else 1
     if args.trial == "kill":
         r = kill_trials(args.trials, args.seed, args.robot)
-        print(f"{r['target']}: {r['trials']} kills over a {r['run_seconds']:.1f} s recording; {r['episodes_left']} "
-              f"episode files left, {r['corrupt']} corrupt; {r['temporary_files_left']} hidden temporary files "
-              f"left (never listed as episodes)")
+        if args.out:
+            Path(args.out).write_text(json.dumps(r, indent=2))
+        print(f"{r['target']}: {counted(r['trials'], 'kill')} over a {r['run_seconds']:.1f} s recording; "
+              f"{counted(r['episodes_left'], 'episode file')} left, {r['corrupt']} corrupt; "
+              f"{counted(r['temporary_files_left'], 'hidden temporary file')} left (never listed as episodes)")
         for example in r["examples"]:
             print("  " + example)
         return 0 if r["corrupt"] == 0 else 1
     results = fuzz(args.cases, args.seed, args.case_timeout)
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+    if args.out:
+        Path(args.out).write_text(json.dumps(results, indent=2))
     for r in results:
-        print(f"{r['target']}: {r['cases']} cases, {r['ok']} read correctly, {r['refused']} refused with the "
-              f"module's own error, {r['silent']} read without error but changed, {r['crash']} crashes, "
-              f"{r['hang']} hangs ({r['seconds']:.1f} s)")
+        crashes = f"{r['crash']} crash" + ("" if r["crash"] == 1 else "es")
+        print(f"{r['target']}: {counted(r['cases'], 'case')}, {r['ok']} read correctly, {r['refused']} refused with "
+              f"the module's own error, {r['silent']} read without error but changed, {crashes}, "
+              f"{counted(r['hang'], 'hang')} ({r['seconds']:.1f} s)")
         for example in r["examples"]:
             print("  " + example.replace("\n", "\n    "))
     return 0 if all(r["crash"] == 0 and r["hang"] == 0 for r in results) else 1

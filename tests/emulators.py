@@ -8,6 +8,7 @@ table; faults (status errors, hardware alerts, silence, corrupted replies) can b
         bus.ping(1)
 """
 
+import contextlib
 import math
 import os
 import select
@@ -15,7 +16,7 @@ import struct
 import threading
 import time
 import tty
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import can
@@ -101,6 +102,7 @@ class EmulatedServoChain:
             t[dynamixel.PRESENT_POSITION : dynamixel.PRESENT_POSITION + 4] = (2048).to_bytes(4, "little")
             self.tables[i] = t
         self.packets: list[tuple[int, int, bytes]] = []
+        self._counts: dict[int, int] = {}  # instruction -> packets received, for count() without a scan
         self.reboots: dict[int, int] = {i: 0 for i in self.tables}
         self.corrupted = 0  # replies sent with a broken CRC
         self._fail: dict[int, int] = {}
@@ -117,8 +119,42 @@ class EmulatedServoChain:
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
         self.port = os.ttyname(self._slave)
+        # the read deadlines of a driver on this port count on a clock of the chain's (dynamixel.PORT_CLOCKS)
+        self._clock_lock = threading.Lock()  # not self._lock, which a test may hold to stall the servos
+        self._serving = False  # between taking bytes off the line and the last of their answers
+        self._bus = None  # the newest driver on the port, its bytes sent and received counted
+        self._bytes_in = 0  # bytes read off the line
+        self._answer_base, self._answered = 0, 0  # the bus's bytes received when a packet came in; answers since
+        dynamixel.PORT_CLOCKS[self.port] = self._clock_for
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
+
+    HOLD_LIMIT = 60.0  # s: a clock held this long goes on anyway, so that a bookkeeping slip is slow, not a hang
+
+    def _clock_for(self, bus) -> Callable[[], float]:
+        """The clock `bus` measures its read deadlines on: time.monotonic, less the time during which something
+        was on its way that the emulator or the driver had not yet had the CPU to take in. That is a packet the
+        driver sent that the emulator has not read yet (the kernel hands pty bytes on from a worker thread, which
+        a loaded machine may not run for longer than a servo's timeout), one it is still answering, or an answer
+        it wrote that the driver has not read yet. So a servo counts as silent only after the emulator has had
+        its turn and said nothing, and one that answers is never late however loaded the machine. The wire delays
+        the chain emulates (`latency`, `baudrate`, Return_Delay_Time) slow the answers but do not count either."""
+        with self._clock_lock:
+            self._bus, bytes_in_before = bus, self._bytes_in
+        last, held, was_pending, since = time.monotonic(), 0.0, False, None
+
+        def clock() -> float:
+            nonlocal last, held, was_pending, since
+            with self._clock_lock:
+                now = time.monotonic()
+                pending = (bus.sent > self._bytes_in - bytes_in_before or self._serving
+                           or (bus is self._bus and bus.received - self._answer_base < self._answered))
+                since = (since or last) if pending else None
+                if (pending or was_pending) and now - (since or now) < self.HOLD_LIMIT:
+                    held += now - last  # an interval that saw something on its way at either end stands still
+                last, was_pending = now, pending
+                return now - held
+        return clock
 
     # ---- fault injection and inspection
 
@@ -190,10 +226,11 @@ class EmulatedServoChain:
     def count(self, instruction: int) -> int:
         """How many packets with this instruction arrived."""
         with self._lock:
-            return sum(1 for p in self.packets if p[1] == instruction)
+            return self._counts.get(instruction, 0)
 
-    def wait_for(self, instruction: int, n: int = 1, timeout: float = 1.0) -> bool:
-        """Wait until n packets with this instruction have arrived (for packets that get no reply)."""
+    def wait_for(self, instruction: int, n: int = 1, timeout: float = 30.0) -> bool:
+        """Wait until n packets with this instruction have arrived (for packets that get no reply). The timeout
+        only catches a hang: the kernel and this thread may take their time on a loaded machine."""
         deadline = time.monotonic() + timeout
         while self.count(instruction) < n:
             if time.monotonic() > deadline:
@@ -206,6 +243,8 @@ class EmulatedServoChain:
     def close(self) -> None:
         self.unplug()
         os.close(self._slave)
+        if dynamixel.PORT_CLOCKS.get(self.port) == self._clock_for:  # a later pty may get the same name
+            del dynamixel.PORT_CLOCKS[self.port]
 
     def __enter__(self) -> "EmulatedServoChain":
         return self
@@ -221,10 +260,16 @@ class EmulatedServoChain:
             ready, _, _ = select.select([self._master], [], [], 0.02)
             if not ready:
                 continue
+            self._serving = True  # before the read, which takes the bytes off the line
             try:
-                buf += os.read(self._master, 4096)
+                chunk = os.read(self._master, 4096)
             except OSError:
+                self._serving = False
                 return
+            with self._clock_lock:  # what the driver reads from now on answers these bytes
+                self._bytes_in += len(chunk)
+                self._answer_base, self._answered = (self._bus.received if self._bus else 0), 0
+            buf += chunk
             while True:
                 start = buf.find(_HEADER[:3])
                 if start < 0:
@@ -243,6 +288,7 @@ class EmulatedServoChain:
                 body = _unstuff(packet[7:-2])
                 with self._lock:
                     self.packets.append((packet[4], body[0], body[1:]))
+                    self._counts[body[0]] = self._counts.get(body[0], 0) + 1
                     replies = self._handle(packet[4], body[0], body[1:])
                 if replies:
                     data = b"".join(replies)
@@ -252,7 +298,10 @@ class EmulatedServoChain:
                         delay += 10 * (total + len(data)) / self.baudrate
                     if delay or self.latency:
                         time.sleep(self.latency + delay)
+                    with self._clock_lock:
+                        self._answered += len(data)
                     os.write(self._master, data)
+            self._serving = False
 
     def _handle(self, dxl_id: int, inst: int, params: bytes) -> list[bytes]:
         """Carry out one instruction; return the status packets to send, in ID order."""
@@ -561,6 +610,43 @@ def make_video(path: str | Path, frames: int, size: tuple[int, int] = (48, 64), 
     return Path(path)
 
 
+class _EndingCapture:
+    """A camera's video capture whose reads fail, as at the end of its file, once `ended` is set."""
+
+    def __init__(self, cap):
+        self.cap, self.ended = cap, threading.Event()
+
+    def read(self):
+        return (False, None) if self.ended.is_set() else self.cap.read()
+
+    def __getattr__(self, name: str):
+        return getattr(self.cap, name)
+
+
+@contextlib.contextmanager
+def cameras_opened(cameras: list) -> Iterator[None]:
+    """Collect every robot.Camera opened inside (teleop.py opens its own), each with an `end()` that makes its video
+    end now: its reads fail as at the end of the file, and the camera reports that. So a test can stop a camera at
+    a step of the episode (EmulatedRig.operate's faults) rather than by the length of its video, which plays in
+    wall-clock time from the opening, before an opening ceremony whose length a loaded machine stretches."""
+    original = robot.Camera
+
+    class Opened(original):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.cap = _EndingCapture(self.cap)
+            cameras.append(self)
+
+        def end(self) -> None:
+            self.cap.ended.set()
+
+    robot.Camera = Opened
+    try:
+        yield
+    finally:
+        robot.Camera = original
+
+
 ARM_IDS = (*robot.JOINT_IDS, *robot.SHADOW_IDS)
 SHADOWS = {3: (2, 23), 5: (4, -41)}  # shoulder and elbow shadows, mounted a little out of line with their masters
 FOLLOWER_MODELS = {i: XM540_W270 for i in ARM_IDS} | {8: XM430_W350, 9: XM430_W350}
@@ -588,8 +674,10 @@ class EmulatedRig:
 
     `operate(leaders, base)` starts an emulated operator that plays its part of ALOHA's opening ceremony
     (squeezes the leader grippers once their torque is off) and then, once the leaders go limp, moves the
-    leaders along leaders(t) -> (14,) and pushes the base at base(t) -> (v, w), t in seconds since; `faults`
-    are (t, callable) run at those times."""
+    leaders along leaders(t) -> (14,) and pushes the base at base(t) -> (v, w); `faults` are (t, callable) run
+    at those times. t is the robot's time since: its control steps (`steps`) times robot.DT, not the wall
+    clock's, so that whatever happens at t happens at the same step of the episode however fast the machine
+    runs the control loop."""
 
     def __init__(self, folder: str | Path, image_size: tuple[int, int] = (48, 64),
                  video_seconds: float | Mapping[str, float] = 30,
@@ -612,7 +700,8 @@ class EmulatedRig:
             **{name: chain.port for name, chain in self.arms.items()},
             cameras={cam: str(path) for cam, path in self.videos.items()}, camera_size=list(image_size),
             can_channel=self.channel, can_interface="virtual", base_velocity=base_velocity,
-            wheels_port=self.wheels.port, move_seconds=0.1)
+            wheels_port=self.wheels.port, move_seconds=0.1,
+            camera_timeout=5.0)  # a camera thread a loaded machine holds up is no stalled camera
         self.started = threading.Event()  # set when the operator starts teleoperating
         self.times: list[float] = []
         self._stop = threading.Event()
@@ -634,6 +723,13 @@ class EmulatedRig:
         return all(c.get(robot.JOINT_IDS[-1], torque, 1) == 0 and c.get(1, torque, 1) == 1
                    for c in (self.arms["leader_left"], self.arms["leader_right"]))
 
+    @property
+    def steps(self) -> int:
+        """Control steps the robot has taken (on the real-robot path and with the real leaders in sim alike):
+        each step reads the left leader's joints in one sync read, and nothing else sync-reads it while the
+        leaders are limp for teleoperation. Counted from the start; `operate` counts from teleoperation's."""
+        return self.arms["leader_left"].count(dynamixel.SYNC_READ)
+
     def _operate(self, leaders, base, faults) -> None:
         left, right = self.arms["leader_left"], self.arms["leader_right"]
         while not self._stop.is_set():  # each episode: the ceremony, then teleoperation until the leaders stiffen
@@ -647,19 +743,21 @@ class EmulatedRig:
             while not self._stop.is_set() and (left.get(1, dynamixel.TORQUE_ENABLE, 1)
                                                or right.get(1, dynamixel.TORQUE_ENABLE, 1)):
                 time.sleep(0.002)
-            t0, pending = time.monotonic(), list(faults)
+            first, done, pending = self.steps, None, list(faults)
             self.started.set()
             while not self._stop.is_set() and not left.get(1, dynamixel.TORQUE_ENABLE, 1):
-                t = time.monotonic() - t0
-                q = np.asarray(leaders(t), dtype=float)
-                set_arm(left, robot.WX250S, q[:7])
-                set_arm(right, robot.WX250S, q[7:14])
-                v, w = base(t)
-                self.tracer.push(v, w)
-                set_wheels(self.wheels, v, w)
-                while pending and pending[0][0] <= t:
-                    pending.pop(0)[1]()
-                self.times.append(t)
+                step = self.steps - first
+                if step != done:  # the robot read the leaders: where they and the base are for the next step
+                    t, done = step * robot.DT, step
+                    q = np.asarray(leaders(t), dtype=float)
+                    set_arm(left, robot.WX250S, q[:7])
+                    set_arm(right, robot.WX250S, q[7:14])
+                    v, w = base(t)
+                    self.tracer.push(v, w)
+                    set_wheels(self.wheels, v, w)
+                    while pending and pending[0][0] <= t:
+                        pending.pop(0)[1]()
+                    self.times.append(t)
                 time.sleep(0.002)
             self.tracer.push(0.0, 0.0)
             set_wheels(self.wheels, 0.0, 0.0)

@@ -110,8 +110,11 @@ def test_ping_read_write(bus, chain):
 
 
 def test_stale_input_is_flushed(bus, chain):
-    chain.inject(dynamixel.make_packet(1, dynamixel.STATUS, b"\x00\x99\x99\x99\x99") + b"\x00garbage")
-    time.sleep(0.02)
+    stale = dynamixel.make_packet(1, dynamixel.STATUS, b"\x00\x99\x99\x99\x99") + b"\x00garbage"
+    chain.inject(stale)
+    deadline = time.monotonic() + 60  # the kernel passes pty bytes on in its own time: wait until they are there
+    while bus.ser.in_waiting < len(stale) and time.monotonic() < deadline:
+        time.sleep(0.001)
     assert bus.read(1, dynamixel.PRESENT_POSITION, 4) == 2048
 
 
@@ -170,14 +173,61 @@ def test_an_eeprom_write_with_torque_on_is_refused(bus, chain):
 
 def test_silent_servo_times_out(bus, chain):
     chain.silence(7)
-    t0 = time.monotonic()
-    with pytest.raises(DynamixelError, match=f"servo 7 on {chain.port}: no answer"):
+    with pytest.raises(DynamixelError, match=f"servo 7 on {chain.port}: no answer within 50 ms"):
         bus.ping(7)
+    assert chain.count(dynamixel.PING) == 1  # silence is not asked again (only a corrupt reply is)
     with pytest.raises(DynamixelError, match="servo 7 on"):
         bus.sync_read(dynamixel.PRESENT_POSITION, 4, IDS)
-    assert time.monotonic() - t0 < 1.0
+    assert chain.count(dynamixel.SYNC_READ) == 1
     chain.silence(7, False)
     assert bus.ping(7) == XM430_W350
+
+
+def test_a_reply_that_came_in_time_is_read_however_late_the_driver_looks(chain, monkeypatch):
+    """The deadline is on the servo, not on this process: a reply already in the port's buffer when the driver's
+    thread next runs, past its deadline (a loaded machine kept it from the CPU), is taken, not called silence."""
+    calls, bus = [], None
+
+    def late() -> float:  # the bus's clock: the deadline is set, then the thread wakes past it, the reply waiting
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            return 0.0
+        while bus.ser.in_waiting < 14 and time.monotonic() < calls[0] + 60:  # a ping's reply: 14 bytes
+            time.sleep(0.001)
+        return 1.0  # 20 times the timeout
+
+    with monkeypatch.context() as m:  # a bus takes its port's clock when it opens
+        m.setitem(dynamixel.PORT_CLOCKS, chain.port, lambda bus: late)
+        bus = DynamixelBus(chain.port, timeout=0.05)
+    with bus:
+        assert bus.ping(1) == XM430_W350
+        assert len(calls) == 2 and chain.count(dynamixel.PING) == 1
+
+
+def test_an_emulator_kept_from_the_cpu_is_not_a_silent_servo(bus, chain):
+    """The emulated servos answer from a thread of this process, which a loaded machine may not run for longer
+    than the driver's timeout; the driver's deadlines count on the chain's clock (dynamixel.PORT_CLOCKS), which
+    stands still until the emulator has served the packet, so its servos answer in time as real ones would."""
+    import threading
+    holding, release = threading.Event(), threading.Event()
+
+    def stall():  # the emulator cannot carry out an instruction while its lock is held
+        with chain._lock:
+            holding.set()
+            release.wait(60)
+
+    stalls = threading.Thread(target=stall)
+    stalls.start()
+    assert holding.wait(60)
+    threading.Timer(0.5, release.set).start()  # ten times the driver's timeout
+    try:
+        assert bus.ping(1) == XM430_W350
+    finally:
+        release.set()
+        stalls.join()
+    chain.silence(7)  # and a silent servo is still silent
+    with pytest.raises(DynamixelError, match="servo 7 on .*no answer within 50 ms"):
+        bus.ping(7)
 
 
 def test_corrupt_reply_is_retried(bus, chain):

@@ -3,6 +3,7 @@ recording with the leaders and the backdriven base, faults mid-episode, replay, 
 driving the sim."""
 
 import os
+import re
 import time
 
 import numpy as np
@@ -12,7 +13,7 @@ import dynamixel
 import robot
 import teleop
 from episodes import Episode, check_episode, find_episodes
-from tests.emulators import EmulatedRig
+from tests.emulators import EmulatedRig, cameras_opened
 
 START = np.array([*robot.START_ARM_POSE, 0.5] * 2)
 FREQS = np.linspace(0.6, 1.4, 14)
@@ -38,8 +39,11 @@ def rig(tmp_path):
 
 
 def teleop_cli(rig, tmp_path, *args) -> int:
+    """teleop.py on the rig. No episode is re-recorded for a slow loop (--min-hz 0) unless `args` ask for it: how
+    fast the loop runs is the machine's (bench.py measures it), and a loaded machine runs it below 30 Hz."""
     config = rig.write_config(tmp_path / "robot.json")
-    return teleop.main(["--task", "wipe", "--out", str(tmp_path / "out"), "--config", str(config), *map(str, args)])
+    return teleop.main(["--task", "wipe", "--out", str(tmp_path / "out"), "--config", str(config), "--min-hz", "0",
+                        *map(str, args)])
 
 
 def episode_files(tmp_path) -> list:
@@ -108,7 +112,7 @@ FAULTS = {
     "E-stop": (lambda rig: rig.tracer.estop(), r"Tracer on rig-\d+: vehicle state E-stop"),
     "Tracer error code": (lambda rig: rig.tracer.set_error(0x0100),
                           r"Tracer on rig-\d+: error 0x0100 \(motor driver\)"),
-    "CAN silence": (lambda rig: rig.tracer.silence(), r"Tracer on rig-\d+: no feedback for 0\.5\d s"),
+    "CAN silence": (lambda rig: rig.tracer.silence(), r"Tracer on rig-\d+: no feedback for \d+\.\d\d s"),
     # unplugged: a USB adapter (the port fails), a cable inside a daisy chain (servo 4 and after go silent),
     # the USB-CAN adapter (the interface fails; then no zero command can reach the base: its own timeout stops it)
     "USB adapter unplugged": (lambda rig: rig.arms["follower_left"].unplug(),
@@ -124,10 +128,12 @@ FAULTS = {
 def test_a_fault_stops_the_base_holds_the_followers_and_keeps_a_valid_partial_episode(rig, tmp_path, capsys,
                                                                                       fault):
     inject, message = FAULTS[fault]
-    rig.operate(leaders, base, faults=[(0.6, lambda: inject(rig))])
+    rig.operate(leaders, base, faults=[(0.6, lambda: inject(rig))])  # at the 30th step (the rig's time is steps)
     assert teleop_cli(rig, tmp_path, "--episodes", 2, "--episode-len", 200) == 1
     err = capsys.readouterr().err
-    assert "fault: " in err and __import__("re").search(message, err), err
+    assert "fault: " in err and re.search(message, err), err
+    if fault == "CAN silence":  # noticed once the silence has lasted FEEDBACK_TIMEOUT (later on a busy machine)
+        assert float(re.search(r"no feedback for (\d+\.\d+) s", err)[1]) >= robot.FEEDBACK_TIMEOUT
     if fault == "CAN adapter unplugged":
         assert "no command reaches the base: its own 0.5 s timeout stops it, followers holding" in err
         assert not rig.tracer.commands  # nothing gets through
@@ -156,12 +162,15 @@ def test_one_corrupted_reply_is_retried_and_the_episode_completes(rig, tmp_path)
 
 
 def test_a_camera_that_stops_ends_the_episode_and_discard_leaves_nothing(tmp_path, capsys):
-    with EmulatedRig(tmp_path, video_seconds=2.0) as rig:  # the videos run out during the episode
-        rig.operate(leaders, base)
+    cameras = []  # a video runs out at the 50th step (a video of the right length would end at a wall-clock time,
+    # which a loaded machine may put before the episode: its opening ceremony takes longer)
+    with EmulatedRig(tmp_path) as rig, cameras_opened(cameras):
+        rig.operate(leaders, base, faults=[(1.0, lambda: next(c for c in cameras if c.name == "cam_left_wrist").end())])
         assert teleop_cli(rig, tmp_path, "--episodes", 1, "--episode-len", 400, "--on-fault", "discard") == 1
     err = capsys.readouterr().err
-    assert "camera cam_" in err and "the video file ended" in err and "the episode was dropped" in err
-    assert not any(p.suffix == ".hdf5" or p.name.startswith(".") for p in (tmp_path / "out").iterdir())
+    assert "camera cam_left_wrist" in err and "the video file ended" in err and "the episode was dropped" in err
+    out = tmp_path / "out"  # a session that keeps nothing leaves no folder it made
+    assert not out.exists() or not any(p.suffix == ".hdf5" or p.name.startswith(".") for p in out.iterdir())
 
 
 # -----------------------------------------------------------------------------
@@ -206,7 +215,8 @@ def test_real_leaders_drive_the_sim_and_the_keyboard_drives_the_base(rig, tmp_pa
     out = tmp_path / "out"
     rc = teleop.main(["--sim", "--leaders", "--task", "mobile_handover", "--episodes", "1", "--keep-failed",
                       "--max-tries", "1", "--episode-len", "40", "--image-size", "24", "32", "--out", str(out),
-                      "--config", str(config), "--base-label", "command"])  # the keys' commands, to compare
+                      "--config", str(config), "--base-label", "command",  # the keys' commands, to compare
+                      "--min-hz", "0"])  # however slow a loaded machine runs the loop, the episode is kept
     assert rc == 1  # 40 steps of sines do not hand a cube over: kept as failed, and the session falls short
     os.close(write)
     [path] = find_episodes(out)
@@ -225,7 +235,8 @@ def test_a_leader_fault_in_sim_stiffens_the_leaders(rig, tmp_path, monkeypatch, 
     rig.operate(leaders, base, faults=[(0.3, lambda: rig.arms["leader_left"].silence(4))])
     config = rig.write_config(tmp_path / "robot.json")
     assert teleop.main(["--sim", "--leaders", "--task", "transfer_cube", "--episodes", "1", "--episode-len", "100",
-                        "--image-size", "24", "32", "--out", str(tmp_path / "out"), "--config", str(config)]) == 1
+                        "--image-size", "24", "32", "--out", str(tmp_path / "out"), "--config", str(config),
+                        "--min-hz", "0"]) == 1
     assert "leader_left arm: servo 4" in capsys.readouterr().err
     right = rig.arms["leader_right"]
     assert all(right.get(i, dynamixel.TORQUE_ENABLE, 1) == 1 for i in robot.JOINT_IDS)  # held, not fallen

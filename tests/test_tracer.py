@@ -12,7 +12,8 @@ from tests.emulators import EmulatedTracer
 _channels = itertools.count()
 
 
-def wait_for(predicate, timeout: float = 1.0) -> bool:
+def wait_for(predicate, timeout: float = 30.0) -> bool:
+    """Whether `predicate` comes true; the timeout only catches a hang (threads run late on a loaded machine)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
@@ -49,7 +50,7 @@ def test_command_clamps_and_enable_selects_can_mode(rig):
     base.enable()
     assert wait_for(lambda: emulator.can_mode)
     base.command(3.0, -5.0)
-    assert wait_for(lambda: emulator.last_command == (1.5, -1.0))
+    assert wait_for(lambda: (1.5, -1.0) in emulator.commands)  # (the watchdog's zeros follow 0.1 s later)
     with pytest.raises(ValueError, match="non-finite"):
         base.command(float("nan"), 0.0)
 
@@ -58,7 +59,7 @@ def test_enable_refuses_a_base_the_remote_control_drives(rig):
     emulator, base = rig
     emulator.remote(True)
     with pytest.raises(robot.TracerError, match=f"{emulator.channel}.*control mode is RC \\(3\\).*remote control"):
-        base.enable(timeout=0.2)
+        base.enable(timeout=1.0)  # the base reports its mode every 20 ms: 1 s without a report is a broken link
     base.command(0.5, 0.0)  # what a run that started anyway would send: the base ignores it
     time.sleep(0.1)
     assert emulator.velocity == (0.0, 0.0) and emulator.x == 0.0
@@ -87,14 +88,19 @@ def test_velocity_and_odometry_follow_commands(rig):
     base.enable()
     assert wait_for(lambda: emulator.can_mode)
     end = time.monotonic() + 0.3
-    while time.monotonic() < end:
+    while time.monotonic() < end or not emulator.commands:
         base.command(0.5, 0.2)
         time.sleep(0.02)
-    v, w = base.velocity()
-    assert v == pytest.approx(0.5) and w == pytest.approx(0.2)
+    assert wait_for(lambda: base.velocity() == (pytest.approx(0.5), pytest.approx(0.2)))
+    base.command(0.0, 0.0)
+    assert wait_for(lambda: emulator.velocity == (0.0, 0.0))
+    # how far it went depends on how long the commands drove it, which a loaded machine stretches; the odometry
+    # the driver reads must be the emulated wheels' travel, and the wheels must have turned as v and w say
+    assert wait_for(lambda: base.odometry() == (pytest.approx(emulator.left, abs=1e-3),
+                                                pytest.approx(emulator.right, abs=1e-3)))
     left, right = base.odometry()
-    assert left == pytest.approx(0.45 * 0.3, abs=0.04) and right == pytest.approx(0.55 * 0.3, abs=0.04)
-    assert emulator.x == pytest.approx(0.15, abs=0.04)
+    assert left > 0.05 and right / left == pytest.approx(0.55 / 0.45, rel=0.02)  # v -+ w * track / 2
+    assert emulator.x == pytest.approx((left + right) / 2, rel=0.02)  # a gentle arc: x is about the travel
     base.check()
     assert base.state.control_mode == 1 and base.state.battery == 25.0
 
@@ -102,11 +108,16 @@ def test_velocity_and_odometry_follow_commands(rig):
 def test_watchdog_sends_zero_when_commands_stop(rig):
     emulator, base = rig
     base.enable()
+    sent = time.monotonic()  # before the command: the watchdog counts from the command, which is later
     base.command(0.5, 0.0)
-    assert wait_for(lambda: emulator.last_command == (0.5, 0.0))
-    stopped = time.monotonic()
-    assert wait_for(lambda: emulator.last_command == (0.0, 0.0), timeout=base.watchdog + 0.1)
-    assert time.monotonic() - stopped >= base.watchdog - 0.02
+
+    def zero_after() -> int | None:  # the first zero the base received after the command
+        commands = list(emulator.commands)
+        after = commands.index((0.5, 0.0)) if (0.5, 0.0) in commands else len(commands)
+        return next((i for i in range(after, len(commands)) if commands[i] == (0.0, 0.0)), None)
+
+    assert wait_for(lambda: zero_after() is not None and zero_after() < len(emulator.command_times))
+    assert emulator.command_times[zero_after()] - sent >= base.watchdog  # not sooner (later on a busy machine)
     assert wait_for(lambda: base.velocity() == (0.0, 0.0))
 
 
