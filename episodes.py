@@ -735,17 +735,21 @@ def make_readable(path: Path) -> None:
 class VideoWriter:
     """RGB frames into an MP4 (H.264 or AV1, yuv420p) through PyAV: what browsers and dataset viewers play.
 
-    Frame i is stamped i / fps exactly, so a reader finds a frame by its time. The file appears only when
-    closed: it is written beside its path under a temporary name, then renamed; discard() removes it.
+    Frame i is stamped i / fps exactly, so a reader finds a frame by its time. `seekable`: a key frame every
+    second frame, so that a dataset reader decodes any frame at once (LeRobot's setting); otherwise the
+    encoder's own spacing, for a video a person watches from the start (several times smaller). The file
+    appears only when closed: it is written beside its path under a temporary name, then renamed; discard()
+    removes it.
     """
 
-    def __init__(self, out: str | Path, fps: float = 1 / DT, codec: str = "h264"):
+    def __init__(self, out: str | Path, fps: float = 1 / DT, codec: str = "h264", seekable: bool = True):
         import av  # here, so `import episodes` stays light
 
         if codec not in VIDEO_CODECS:
             raise EpisodeError(f"{out}: unknown video codec {codec!r}: expected one of {', '.join(VIDEO_CODECS)}")
         os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration at level 3
         self.out, self.fps, self.codec, self.frames, self._av = Path(out), fps, codec, 0, av
+        self.seekable = seekable
         fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=f".{self.out.stem}.", dir=self.out.parent)
         os.close(fd)
         self._tmp, self._stream = Path(tmp), None
@@ -761,6 +765,7 @@ class VideoWriter:
         if self._stream is None:
             h, w = rgb.shape[:2]
             encoder, options = VIDEO_CODECS[self.codec]
+            options = options if self.seekable else {k: v for k, v in options.items() if k != "g"}
             rate = Fraction(self.fps).limit_denominator(1000)
             self._stream = self._container.add_stream(encoder, rate=rate)
             self._stream.width, self._stream.height = w + w % 2, h + h % 2  # yuv420p: even sizes only
@@ -805,10 +810,11 @@ def write_mp4(frames: Iterable[dict[str, np.ndarray] | np.ndarray], out: str | P
     """Stream RGB frames into an mp4: each frame one HxWx3 image, or a dict of camera images put side by side.
 
     Every image is resized to the first one's size. Frames are consumed one at a time, so a long rollout
-    never sits in memory. On any failure no half-written video is left behind.
+    never sits in memory. On any failure no half-written video is left behind. For watching: the encoder
+    spaces the key frames (VideoWriter's `seekable`).
     """
     out = Path(out)
-    writer = VideoWriter(out, fps, codec)
+    writer = VideoWriter(out, fps, codec, seekable=False)
     try:
         for frame in frames:
             images = list(frame.values()) if isinstance(frame, Mapping) else [frame]

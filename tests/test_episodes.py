@@ -485,6 +485,27 @@ def test_cli_info_and_video(tmp_path):
     assert out.exists() and (out.parent / "clip_actions.png").exists()
 
 
+def key_frames(path: Path) -> list[int]:
+    with av.open(str(path)) as container:
+        return [i for i, frame in enumerate(container.decode(video=0)) if frame.key_frame]
+
+
+def test_dataset_videos_seek_to_any_frame_and_watched_ones_are_smaller(tmp_path):
+    """LeRobot's readers decode a frame by seeking to the key frame before it: a key frame every second frame.
+    A rollout video is watched from its start: the encoder's own spacing, several times smaller."""
+    rng = np.random.default_rng(0)
+    scene = rng.integers(0, 255, (96, 128, 3), dtype=np.uint8)
+    frames = [np.roll(scene, t, axis=1) for t in range(60)]  # a panning view: each frame differs a little
+    seekable = episodes.VideoWriter(tmp_path / "dataset.mp4")
+    for frame in frames:
+        seekable.write(frame)
+    seekable.close()
+    watched = episodes.write_mp4(frames, tmp_path / "watched.mp4")
+    assert key_frames(tmp_path / "dataset.mp4") == list(range(0, 60, 2))
+    assert key_frames(watched) == [0]
+    assert watched.stat().st_size < (tmp_path / "dataset.mp4").stat().st_size / 2
+
+
 def test_digest_changes_with_the_data_and_nothing_else(tmp_path, monkeypatch):
     """A result names its demonstrations by digest, so a re-recording must match it and any edit must not."""
     first = write(tmp_path / "a", compress=True)
