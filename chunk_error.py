@@ -10,8 +10,8 @@ error between its chunk and the next actions of the demonstration, per action di
 (radians, gripper units, m/s and rad/s). Each query weighs the same; near an episode's end the chunk is
 compared over the actions the demonstration has left.
 
-    python chunk_error.py runs/NAME/policy_best.ckpt [more.ckpt ...]
-    python chunk_error.py runs/NAME/policy_best.ckpt --start 0 --stop 150 --out results/NAME/chunk_error.json
+    python chunk_error.py runs/NAME/policy_last.ckpt [more.ckpt ...]
+    python chunk_error.py runs/NAME/policy_last.ckpt --start 0 --stop 150 --out results/NAME/chunk_error.json
 
 The validation episodes are the checkpoint's own: its training --mobile folders, split with its --train-ratio
 and --seed (cotrain.split_episodes), unless --data names the folders (the same recording, moved).

@@ -16,9 +16,9 @@ records) or, with image_codec "png", lossless PNG: the reference reader's cv2.im
 flat-shaded sim renders lose their small objects to JPEG's chroma subsampling (a 2-pixel red cube at 60x80
 turns dark grey) while PNG stores them exactly, in fewer bytes.
 
-    python episodes.py info DIR [DIR ...]           summary of each folder, with a digest of its data
-    python episodes.py check DIR [DIR ...]          validate every file, exit 1 if any is bad
-    python episodes.py video FILE [--out PATH]      mp4 (H.264) of the cameras and a png of the actions
+    python episodes.py info DIR [DIR ...]         # summary of each folder, with a digest of its data
+    python episodes.py check DIR [DIR ...]        # validate every file, exit 1 if any is bad
+    python episodes.py video FILE [--out PATH]    # mp4 (H.264) of the cameras and a png of the actions
 
 LeRobot datasets have their own command, `python lerobot_format.py export|import`: that module builds on
 this one, and this one imports nothing of the project.

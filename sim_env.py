@@ -6,7 +6,7 @@ stages and a scripted expert per task, and makes the base track velocity command
 noise) so that open-loop replay drifts the way it does on the real Tracer.
 
     python sim_env.py list [--json]          # tasks, layouts, stages, episode lengths
-    python sim_env.py expert --task T --seeds 50   # expert success rate, no rendering
+    python sim_env.py expert --task T --trials 50  # expert success rate, no rendering
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The README and docs/ as a new user meets them: every relative link leads to a file that is there, and every
-`python TOOL.py ...` line they show parses with that tool's own command line (a renamed flag, a dropped
-subcommand or a value out of range fails here, not in a reader's terminal)."""
+`python TOOL.py ...` line they or the tools' own docstrings show parses with that tool's command line (a
+renamed flag, a dropped subcommand or a value out of range fails here, not in a reader's terminal)."""
 
 import argparse
+import ast
 import importlib
 import re
 import shlex
@@ -12,6 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+TOOLS = sorted(ROOT.glob("*.py"))
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 BLOCK = re.compile(r"```(?:bash|sh|shell)\n(.*?)```", re.S)
 PYTHONS = {"python", "python3", ".venv/bin/python", "$PYTHON"}
@@ -22,26 +24,35 @@ def relative_links(page: Path) -> list[str]:
     return [m for m in LINK.findall(text) if not re.match(r"[a-z]+:", m) and not m.startswith("#")]
 
 
-def commands(page: Path) -> list[list[str]]:
-    """The `python TOOL.py ...` commands of a page's shell blocks, as argument lists (continuations joined,
-    comments dropped, `&&` / `|` / `;` chains split)."""
+def shell_lines(page: Path) -> list[str]:
+    """The lines of a page's shell blocks, continuations joined."""
+    return [line for block in BLOCK.findall(page.read_text()) for line in block.replace("\\\n", " ").splitlines()]
+
+
+def usage_lines(tool: Path) -> list[str]:
+    """The `python ...` lines of a tool's docstring: its usage, which its --help shows."""
+    doc = (ast.get_docstring(ast.parse(tool.read_text())) or "").replace("\\\n", " ")
+    return [line.strip() for line in doc.splitlines() if line.strip().startswith("python ")]
+
+
+def commands(lines: list[str]) -> list[list[str]]:
+    """The `python TOOL.py ...` commands of shell lines, as argument lists (comments dropped, `&&` / `|` / `;`
+    chains split)."""
     found = []
-    for block in BLOCK.findall(page.read_text()):
-        for line in block.replace("\\\n", " ").splitlines():
-            # "[--fps 50]" is an optional flag and "h264|av1" a choice: the flag with its first choice must parse
-            words = [w if w in ("||", "|") else w.strip("[]").split("|")[0]
-                     for w in shlex.split(line, comments=True)]
-            segment: list[str] = []
-            for word in [*words, ";"]:
-                if word not in ("&&", "||", "|", ";"):
-                    segment.append(word)
-                    continue
-                while segment and "=" in segment[0] and not segment[0].startswith("-"):  # VAR=value python ...
-                    segment.pop(0)
-                shown = len(segment) >= 2 and segment[0] in PYTHONS and segment[1].endswith(".py")
-                if shown and "..." not in segment:  # "python cotrain.py ... --resume" names a flag, not a command
-                    found.append(segment[1:])
-                segment = []
+    for line in lines:
+        # "[--fps 50]" is an optional flag and "h264|av1" a choice: the flag with its first choice must parse
+        words = [w if w in ("||", "|") else w.strip("[]").split("|")[0] for w in shlex.split(line, comments=True)]
+        segment: list[str] = []
+        for word in [*words, ";"]:
+            if word not in ("&&", "||", "|", ";"):
+                segment.append(word)
+                continue
+            while segment and "=" in segment[0] and not segment[0].startswith("-"):  # VAR=value python ...
+                segment.pop(0)
+            shown = len(segment) >= 2 and segment[0] in PYTHONS and segment[1].endswith(".py")
+            if shown and "..." not in segment:  # "python cotrain.py ... --resume" names a flag, not a command
+                found.append(segment[1:])
+            segment = []
     return found
 
 
@@ -75,16 +86,16 @@ def test_every_relative_link_leads_to_a_file():
 
 
 def test_the_pages_show_commands():  # so that a change to the parsing above cannot quietly find none
-    readme = commands(ROOT / "README.md")
+    readme = commands(shell_lines(ROOT / "README.md"))
     assert ["cotrain.py", "--mobile", "data/smoke", "--preset", "tiny", "--steps", "50", "--out",
             "runs/smoke"] in readme
     assert {c[0] for c in readme} >= {"teleop.py", "cotrain.py", "evaluate.py", "robot.py", "sim_env.py"}
 
 
-@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("page", PAGES + TOOLS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_command_shown_parses(page, capsys):
     bad = []
-    for argv in commands(page):
+    for argv in commands(shell_lines(page) if page.suffix == ".md" else usage_lines(page)):
         try:
             parses(argv[0], argv[1:])
         except (SystemExit, Exception) as e:  # argparse exits; a check after it raises
