@@ -22,7 +22,11 @@ CAMERAS=${CAMERAS:-cam_high}
 TRIALS=${TRIALS:-50}
 STEPS_ACT=${STEPS_ACT:-12000}          # training steps per policy class (VINN's are BYOL steps)
 STEPS_DIFFUSION=${STEPS_DIFFUSION:-12000}
-STEPS_VINN=${STEPS_VINN:-4000}
+STEPS_VINN=${STEPS_VINN:-2000}
+# each policy's training flags, those of the measured cells; TRAIN_ARGS, if set, is added after them
+ARGS_ACT=${ARGS_ACT-"--backbone-width 32 --dec-layers 1 --qpos-noise 0.05"}
+ARGS_DIFFUSION=${ARGS_DIFFUSION-"--backbone-width 32 --prediction sample"}
+ARGS_VINN=${ARGS_VINN-"--backbone-width 32"}
 # open_drawer's demonstrations (see sim_pipeline.sh): DART, the recipe that did best for ACT (results/, README)
 PARK_ERROR=${PARK_ERROR-"0.02 0.08 0.10"}
 PARK_PUSH=${PARK_PUSH-}
@@ -37,6 +41,7 @@ ALSO_RESULTS=${ALSO_RESULTS-$(for s in 0 1; do for how in cotrain mobile_only; d
 
 static_task() { if [ "$1" = transfer_cube ]; then echo insertion; else echo transfer_cube; fi; }
 steps_of() { case "$1" in act) echo "$STEPS_ACT";; diffusion) echo "$STEPS_DIFFUSION";; *) echo "$STEPS_VINN";; esac; }
+args_of() { case "$1" in act) echo "$ARGS_ACT";; diffusion) echo "$ARGS_DIFFUSION";; *) echo "$ARGS_VINN";; esac; }
 
 mkdir -p "$RESULTS_ROOT"
 for task in $TASKS; do
@@ -51,12 +56,17 @@ for task in $TASKS; do
                 echo "skipping $results: done"
                 continue
             fi
+            if [ "$task/$policy" = open_drawer/act ] && [ -n "$ALSO_RESULTS" ]; then
+                echo "skipping open_drawer, act, static prob $p: its cells are ALSO_RESULTS (results/table1)"
+                continue
+            fi
             reuse=()
             if [ -d "$data/$task" ]; then reuse=(DATA="$data"); fi
             echo "=== $task, $policy, static prob $p, seed $SEED -> $results"
             env "${reuse[@]}" PYTHON="$PY" TASK="$task" STATIC_TASK="$(static_task "$task")" EPISODES="$EPISODES" \
                 STATIC_EPISODES="$EPISODES" SIZE="$SIZE" CAMERAS="$CAMERAS" POLICY="$policy" \
-                STEPS="$(steps_of "$policy")" STATIC_PROB="$p" SEED="$SEED" TRIALS="$TRIALS" \
+                STEPS="$(steps_of "$policy")" TRAIN_ARGS="$(args_of "$policy")${TRAIN_ARGS:+ $TRAIN_ARGS}" \
+                STATIC_PROB="$p" SEED="$SEED" TRIALS="$TRIALS" \
                 PARK_ERROR="$park_error" PARK_PUSH="$park_push" DRIVE_PUSH="$drive_push" \
                 OUT="$OUT/$task/$policy-$how-s$SEED" \
                 RESULTS="$results" bash sim_pipeline.sh

@@ -78,3 +78,24 @@ def test_the_committed_table2_readme_is_what_table2_sh_rebuilds(monkeypatch):
     monkeypatch.chdir(root)  # the table links its runs relative to the README, as table2.sh runs it
     table = tables.comparison_table(tables.find_runs(["results/table2", *also]), Path("results/table2"))
     assert (root / "results" / "table2" / "README.md").read_text() == table + "\n"
+
+
+def test_table2_sh_defaults_are_the_settings_of_the_measured_cells():
+    """Run as it stands, table2.sh trains each cell as the committed cell was trained (its command.sh): the
+    steps and training flags of each policy. The script's defaults drifting from the table fails here."""
+    import shlex
+
+    root = Path(__file__).resolve().parents[1]
+    script = (root / "table2.sh").read_text()
+
+    def default(name: str) -> str:
+        return re.search(rf'^{name}=\$\{{{name}:?-"?(.*?)"?\}}', script, re.M).group(1)
+
+    cells = sorted((root / "results" / "table2").glob("*/command.sh"))
+    assert len(cells) == 10
+    for command in cells:
+        line = next(x for x in command.read_text().splitlines() if x.endswith("bash sim_pipeline.sh"))
+        settings = dict(word.split("=", 1) for word in shlex.split(line) if "=" in word)
+        policy = settings["POLICY"].upper()
+        assert settings["STEPS"] == default(f"STEPS_{policy}"), command
+        assert settings["TRAIN_ARGS"] == default(f"ARGS_{policy}"), command
