@@ -21,8 +21,8 @@ sub-tasks (--stages, in order) were done. Base commands go to the Tracer when th
 a CAN channel; a hardware fault stops the base, holds the arms and ends the evaluation with the trials so far.
 There the policy runs in a worker thread, off the 50 Hz loop (BackgroundQueries; --blocking-queries not).
 
-    python evaluate.py --ckpt runs/NAME/policy_last.ckpt --robot --task wipe_wine --stages grasp wipe place \
-        --trials 20 --base-delay 5 --config robot.json
+    python evaluate.py --ckpt runs/NAME/policy_last.ckpt --robot --task wipe_wine \
+        --stages grasp_towel lift_and_wipe place_glass --trials 20 --base-delay 5 --config robot.json
 """
 
 import argparse

@@ -5,7 +5,7 @@
 # Each run is sim_pipeline.sh with RESULTS=results/table2/<task>_<policy>_<cotrained|mobile_only>_s<seed>; a run
 # whose results.json exists is skipped, so the script can be run again (in another session) to finish the
 # table, and the table (results/table2/README.md, tables.py) is rebuilt after every run.
-#   bash table2.sh                                  # everything: 12 trainings, hours on two CPU cores
+#   bash table2.sh                                  # everything: 10 trainings, 6-7 hours on two CPU cores
 #   TASKS=transfer_cube POLICIES=act bash table2.sh # a part of it
 # The table also holds the runs of ALSO_RESULTS, made outside this script on the same demonstrations and seeds.
 set -euo pipefail
