@@ -1,0 +1,2 @@
+# the command that made these results, from the repository root
+TASK=transfer_cube STATIC_TASK='' EPISODES=50 STATIC_EPISODES=20 SIZE=120\ 160 CAMERAS=cam_high PARK_ERROR='' PARK_PUSH='' DRIVE_PUSH='' POLICY=act STEPS=12000 LR_SCHEDULE=cosine STATIC_PROB=0 SEED=0 TRIALS=50 TRAIN_ARGS=--backbone-width\ 32\ --dec-layers\ 1\ --qpos-noise\ 0.05 EVAL_ARGS=--videos\ 0 EVAL_WORKERS=2 bash sim_pipeline.sh
