@@ -42,7 +42,7 @@ def rollout(ckpt: Path) -> tuple[float, int]:
 def demo(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("grasp_demo")
     teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "1", "--max-tries", "1", "--seed", str(SEED),
-                 "--episode-len", str(DEMO_STEPS), "--keep-failed", "--min-hz", "0", "--cameras", "cam_high",
+                 "--episode-len", str(DEMO_STEPS), "--keep-failed", "--cameras", "cam_high",
                  "--image-size", "24", "32", "--out", str(out)])  # too short for the whole task: kept as failed
     assert len(list(out.glob("*.hdf5"))) == 1
     return out
