@@ -386,8 +386,10 @@ def read_checkpoint(path: str | Path, kind: str | None = None) -> dict:
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many kinds for a damaged file
-        raise CheckpointError(f"{path}: not a readable checkpoint ({' '.join(str(e).split())[:200]})") from None
+    except Exception as e:  # torch raises many kinds for a damaged file, some with a page of advice on pickling
+        first = " ".join(str(e).split()).split(". ")[0].rstrip(".")[:160]  # its first sentence, whole
+        raise CheckpointError(f"{path}: not a readable checkpoint (torch.load: {type(e).__name__}: {first}); "
+                              "expected a whole file that cotrain.py wrote") from None
     if not isinstance(ckpt, dict) or not {"kind", "config", "model", "stats", "camera_names"} <= set(ckpt):
         raise CheckpointError(f"{path}: not a policy checkpoint of this project (missing kind/config/model/stats)")
     if ckpt["kind"] not in POLICIES:

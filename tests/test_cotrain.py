@@ -626,6 +626,22 @@ def test_a_cuda_device_without_cuda_is_one_line(data, tmp_path):
     assert result.stderr.strip().splitlines()[-1].startswith("cotrain.py: error: --device cuda: this torch")
 
 
+def test_an_unreadable_checkpoint_is_said_in_whole_sentences(tmp_path):
+    """torch.load's errors for a damaged file run to a page of advice on unpickling; the message cut that at 200
+    characters, mid-sentence. It names the file, the failure's first sentence and what was expected."""
+    whole = tmp_path / "whole.ckpt"
+    torch.save({"kind": "act", "weights": torch.zeros(1000)}, whole)
+    files = {"random.ckpt": bytes(range(256)) * 4, "text.ckpt": b"hello\n", "cut.ckpt": whole.read_bytes()[:600]}
+    for name, content in files.items():
+        (tmp_path / name).write_bytes(content)
+        with pytest.raises(CheckpointError) as e:
+            cotrain.read_checkpoint(tmp_path / name)
+        message = str(e.value)
+        assert message.startswith(f"{tmp_path / name}: not a readable checkpoint (torch.load: "), message
+        assert message.endswith("); expected a whole file that cotrain.py wrote") and len(message) < 400, message
+        assert "Re-running" not in message  # torch's advice to load with weights_only=False: not for a user
+
+
 def test_every_config_field_is_a_flag():
     """A setting a user cannot reach from the command line is one the README cannot honestly document."""
     import chunk_error
