@@ -42,11 +42,11 @@ import numpy as np
 from tqdm import tqdm
 
 import cli
-from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, counted, write_mp4
+from episodes import ACTION_DIM, DT, STATE_DIM, Episode, EpisodeError, counted, find_episodes, write_mp4
 from robot import BASE_DELAY as ROBOT_BASE_DELAY
 from robot import EPISODE_LEN, ConfigError, HardwareError, MobileAloha, Pacer, load_config
 from sim_env import BASE_DELAY as SIM_BASE_DELAY
-from sim_env import DEMONSTRATED_PARK, TASKS, SimEnv, demonstrated_park, park_offset
+from sim_env import DEMONSTRATED_PARK, TASKS, SimEnv, demonstrated_park, object_layout, park_offset
 
 
 @dataclass
@@ -90,6 +90,9 @@ class Config:
                                             # warm-up query after the first, in steps, plus one (ensembling takes
                                             # chunks as they land)
     replay: str | None = None               # episode file whose actions are replayed open loop instead of a policy
+    nearest: str | None = None              # folder of sim demonstrations: in each unseen scene, replay open loop
+                                            # the one whose scene put the objects nearest (the blind baseline); with
+                                            # --training-seeds, each in its own scene (the paper's replay test)
     replay_noise_seed: int | str | None = None  # base noise seed of replay i: N + i, "recorded" for the
                                             # recording's own, or unset: fresh seeds, so the base errs differently
 
@@ -97,6 +100,8 @@ class Config:
     def out_dir(self) -> Path:
         if self.out:
             return Path(self.out)
+        if self.nearest:
+            return Path(f"runs/nearest_{self.task}{'_training_seeds' if self.training_seeds else ''}")
         if self.replay or not self.ckpt:
             return Path(f"runs/{'replay' if self.replay else 'eval'}_{self.task}")
         return Path(self.ckpt).parent / f"eval_{self.task}"
@@ -881,6 +886,37 @@ def replay_episode(cfg: Config) -> dict:
     return _finish(results, records, stage_names, timing, cfg.out_dir)
 
 
+def nearest_replay(cfg: Config) -> dict:
+    """The blind baseline: in each trial's scene, the demonstration of cfg.nearest whose scene put the objects
+    nearest (sim_env.object_layout) replayed open loop, with fresh base noise. It sees where things are at the
+    start and nothing after; a task it solves can be solved without closing the loop. With cfg.training_seeds
+    the trials are the demonstrations' own scenes, where the nearest is each one itself: the paper's replay test."""
+    demos = [load_replay(path, cfg.task) for path in find_episodes(cfg.nearest)]
+    demo_seeds = [int(attrs["seed"]) for _, attrs, _, _ in demos]
+    seeds = sorted(demo_seeds)[:cfg.trials] if cfg.training_seeds else trial_seeds(cfg.seed, cfg.trials,
+                                                                                      set(demo_seeds))
+    noise_seeds = replay_noise_seeds(cfg)
+    prepare_out(cfg)
+    _, _, cameras, image_size = demos[0]
+    env = SimEnv(cfg.task, image_size=image_size, cameras=cameras)
+    try:
+        layouts = np.stack([object_layout(env, s) for s in demo_seeds])
+        nearest = [int(np.argmin(np.linalg.norm(layouts - object_layout(env, s), axis=1))) for s in seeds]
+        timing, steps = Timing(), cfg.episode_len or env.episode_len
+        trials = [({"seed": s, "noise_seed": n, "demonstration": demo_seeds[k],
+                    "layout_distance": float(np.linalg.norm(layouts[k] - object_layout(env, s)))},
+                   replay_trial(env, demos[k][0][:steps], s, n, timing))
+                  for s, n, k in zip(seeds, noise_seeds, nearest, strict=True)]
+        records = _run_trials(cfg, trials, env)
+        stage_names = env.task.stages
+    finally:
+        env.close()
+    results = {"mode": "nearest", "task": cfg.task, "settings": asdict(cfg), "resolved": resolved_settings(cfg),
+               "nearest": str(cfg.nearest), "demonstrations": len(demos), "seeds": seeds,
+               "training_seeds": cfg.training_seeds, "noise_seeds": noise_seeds}
+    return _finish(results, records, stage_names, timing, cfg.out_dir)
+
+
 EVAL_OUTPUTS = ("results.json", "results.md", "config.json")  # with the trial_*.mp4 videos
 
 
@@ -951,6 +987,15 @@ def report(results: dict) -> str:
                 + f", base delay {x['base_delay']}, {x['episode_len']} steps"
                 + ("" if x["base_driven"] else ", base not driven") + ".")
         label = f"step {p['step']}"
+    elif results["mode"] == "nearest":
+        seeds, dist = results["seeds"], [t["layout_distance"] for t in results["trials"]]
+        what = (f"Blind baseline: in each of {counted(n, 'scene')} "
+                + ("(**the demonstrations' own**: the same-scene replay test)" if results["training_seeds"] else
+                   f"(unseen, seeds {seeds[0]}..{seeds[-1]})")
+                + f", the demonstration of `{results['nearest']}` ({results['demonstrations']} in all) whose "
+                f"scene put the objects nearest, replayed open loop with fresh base noise; layout distance median "
+                f"{100 * float(np.median(dist)):.1f} cm (max {100 * max(dist):.1f}).")
+        label = "same-scene replay" if results["training_seeds"] else "nearest replay"
     else:
         r = results["recording"]
         what = (f"Open-loop replay of `{results['replay']}` (scene seed {r['seed']}, {r['steps']} steps, "
@@ -1021,6 +1066,7 @@ def build_parser() -> argparse.ArgumentParser:
     what = p.add_mutually_exclusive_group()
     cli.add_field(what, Config, "ckpt", metavar="FILE")
     cli.add_field(what, Config, "replay", metavar="FILE")
+    cli.add_field(what, Config, "nearest", metavar="DIR")
     add = functools.partial(cli.add_field, p, Config)
     add("task")
     add("trials", type=positive)
@@ -1053,8 +1099,8 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_args(argv: Sequence[str] | None = None) -> Config:
     p = build_parser()
     args = p.parse_args(argv)
-    if not args.robot and not args.ckpt and not args.replay:
-        p.error("give --ckpt FILE to evaluate a policy, or --replay FILE to replay an episode")
+    if not args.robot and not args.ckpt and not args.replay and not args.nearest:
+        p.error("give --ckpt FILE to evaluate a policy, --replay FILE to replay an episode, or --nearest DIR")
     if args.robot and not args.ckpt:
         p.error("--robot evaluates a policy: give --ckpt FILE (to replay an episode on the robot: "
                 "python teleop.py --replay FILE)")
@@ -1071,7 +1117,7 @@ def parse_args(argv: Sequence[str] | None = None) -> Config:
 
 
 ROBOT_ONLY = ("config", "stages", "background", "query_lead")  # flags a sim evaluation would silently ignore
-SIM_ONLY = ("workers", "threads", "replay_noise_seed", "training_seeds")
+SIM_ONLY = ("workers", "threads", "replay_noise_seed", "training_seeds", "nearest")
 FLAG_NAMES = {"background": "--blocking-queries"}
 
 
@@ -1099,7 +1145,16 @@ def check_chunking(policy: Policy, cfg: Config) -> None:
 
 
 def _evaluate(cfg: Config) -> int:
-    if cfg.replay:
+    if cfg.nearest:
+        demos = find_episodes(cfg.nearest)
+        if not demos:
+            raise EpisodeError(f"{cfg.nearest}: no episode files (--nearest)")
+        with Episode(demos[0]) as ep:
+            recorded_in = ep.attrs.get("task")
+        cfg = with_task(cfg, recorded_in, str(demos[0]))
+        cli.refuse_overwrite([] if cfg.overwrite else earlier_outputs(cfg.out_dir))
+        results = nearest_replay(cfg)
+    elif cfg.replay:
         with Episode(cfg.replay) as ep:
             recorded_in = ep.attrs.get("task")
         cfg = with_task(cfg, recorded_in, cfg.replay)

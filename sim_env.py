@@ -1391,6 +1391,23 @@ def replay(env: SimEnv, actions: np.ndarray, seed: int, noise_seed: int | None =
     return np.array(path)
 
 
+LAYOUT_LEVER = 0.1  # m: an object's yaw counts as the ends of a lever this long, so 0.1 rad weighs as 1 cm
+
+
+def object_layout(env: SimEnv, seed: int) -> np.ndarray:
+    """Where scene `seed` puts its objects: (x, y) and the yaw, as (cos, sin) times LAYOUT_LEVER, of every body
+    but the robot and the floor. What a blind baseline knows of a scene (evaluate.py --nearest)."""
+    env.reset(seed=seed)
+    layout = []
+    for i in range(pb.getNumBodies(physicsClientId=env.client)):
+        uid = pb.getBodyUniqueId(i, physicsClientId=env.client)
+        if uid not in (env.robot, env.floor):
+            pos, orn = pb.getBasePositionAndOrientation(uid, physicsClientId=env.client)
+            yaw = pb.getEulerFromQuaternion(orn)[2]
+            layout += [pos[0], pos[1], LAYOUT_LEVER * math.cos(yaw), LAYOUT_LEVER * math.sin(yaw)]
+    return np.array(layout)
+
+
 def turn_actions(radius: float = 1.0, speed: float = 0.5, angle: float = math.pi) -> np.ndarray:
     """Base commands for a turn of `angle` on a circle of `radius` (the paper's replay test), arms still,
     with half-second ramps at both ends."""

@@ -644,6 +644,57 @@ def test_a_pushed_recording_replays_with_its_pushes(tmp_path):
     assert np.abs(paths[0][:n, :2] - paths[2][:n, :2]).max() > 0.03  # the pushes on the way moved it
 
 
+def test_an_object_layout_is_the_scenes_and_only_its():
+    env = SimEnv("transfer_cube", cameras=())
+    try:
+        a, again, other = (sim_env.object_layout(env, s) for s in (4, 4, 5))
+    finally:
+        env.close()
+    assert a.shape == (8,)  # the table and the cube: x, y and the yaw's lever ends each
+    assert np.array_equal(a, again) and np.linalg.norm(a - other) > 0.005
+    assert np.allclose(np.hypot(a[2::4], a[3::4]), sim_env.LAYOUT_LEVER)
+
+
+@pytest.fixture(scope="module")
+def demonstrations(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demos")
+    assert teleop.main(["--sim", "--task", "transfer_cube", "--episodes", "3", "--out", str(out),
+                        "--image-size", str(H), str(W), "--cameras", "cam_high"]) == 0
+    return out
+
+
+def test_the_blind_baseline_replays_the_nearest_demonstration(demonstrations, tmp_path):
+    """--nearest DIR: in its own scene (--training-seeds) each demonstration is its own nearest and, the table
+    static, replays to success (the paper's replay test); in an unseen scene it is the one whose layout lies
+    nearest, and the scene is never one of theirs."""
+    own = tmp_path / "own"
+    assert evaluate.main(["--sim", "--nearest", str(demonstrations), "--training-seeds", "--trials", "3",
+                          "--videos", "0", "--out", str(own)]) == 0
+    results = json.loads((own / "results.json").read_text())
+    assert results["mode"] == "nearest" and results["task"] == "transfer_cube"
+    assert [(t["seed"], t["demonstration"], t["layout_distance"]) for t in results["trials"]] == \
+        [(0, 0, 0.0), (1, 1, 0.0), (2, 2, 0.0)]
+    assert results["whole_task"]["successes"] == 3
+    assert "same-scene replay" in (own / "results.md").read_text()
+
+    unseen = tmp_path / "unseen"
+    assert evaluate.main(["--sim", "--nearest", str(demonstrations), "--seed", "1", "--trials", "3",
+                          "--videos", "1", "--out", str(unseen)]) == 0
+    results = json.loads((unseen / "results.json").read_text())
+    env = SimEnv("transfer_cube", cameras=())
+    try:
+        layouts = {s: sim_env.object_layout(env, s) for s in (0, 1, 2)}
+        for t in results["trials"]:
+            here = sim_env.object_layout(env, t["seed"])
+            distances = {s: np.linalg.norm(layout - here) for s, layout in layouts.items()}
+            assert t["demonstration"] == min(distances, key=distances.get)
+            assert t["layout_distance"] == pytest.approx(distances[t["demonstration"]])
+    finally:
+        env.close()
+    assert [t["seed"] for t in results["trials"]] == [3, 4, 5]  # from --seed 1 up, the demonstrations' skipped
+    assert "Blind baseline" in (unseen / "results.md").read_text() and (unseen / results["trials"][0]["video"]).exists()
+
+
 def test_replay_noise_seeds():
     assert replay_noise_seeds(Config(trials=3, replay_noise_seed="recorded")) == [None, None, None]
     assert replay_noise_seeds(Config(trials=3, replay_noise_seed=5)) == [5, 6, 7]
