@@ -641,7 +641,8 @@ def video_frame(images: Mapping[str, np.ndarray], outside: np.ndarray | None, t:
             if img.shape[0] * scale <= cell else cv2.resize(img, (img.shape[1] * cell // img.shape[0], cell),
                                                            interpolation=cv2.INTER_AREA)
         big = big.copy()
-        cv2.putText(big, name, (3, 11), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 0), 1, cv2.LINE_AA)
+        for colour, width in (((0, 0, 0), 3), ((255, 255, 0), 1)):  # outlined: readable on a light scene too
+            cv2.putText(big, name, (3, 11), cv2.FONT_HERSHEY_SIMPLEX, 0.35, colour, width, cv2.LINE_AA)
         column.append(big)
     width = max((c.shape[1] for c in column), default=0)
     column = [np.pad(c, ((0, 0), (0, width - c.shape[1]), (0, 0))) for c in column]
@@ -890,7 +891,8 @@ def nearest_replay(cfg: Config) -> dict:
     """The blind baseline: in each trial's scene, the demonstration of cfg.nearest whose scene put the objects
     nearest (sim_env.object_layout) replayed open loop, with fresh base noise. It sees where things are at the
     start and nothing after; a task it solves can be solved without closing the loop. With cfg.training_seeds
-    the trials are the demonstrations' own scenes, where the nearest is each one itself: the paper's replay test."""
+    the trials are the demonstrations' own scenes, where the nearest is each one itself, its pushes repeated as
+    --replay repeats them: the paper's replay test, the base's noise the only change."""
     demos = [load_replay(path, cfg.task) for path in find_episodes(cfg.nearest)]
     demo_seeds = [int(attrs["seed"]) for _, attrs, _, _ in demos]
     seeds = sorted(demo_seeds)[:cfg.trials] if cfg.training_seeds else trial_seeds(cfg.seed, cfg.trials,
@@ -905,7 +907,8 @@ def nearest_replay(cfg: Config) -> dict:
         timing, steps = Timing(), cfg.episode_len or env.episode_len
         trials = [({"seed": s, "noise_seed": n, "demonstration": demo_seeds[k],
                     "layout_distance": float(np.linalg.norm(layouts[k] - object_layout(env, s)))},
-                   replay_trial(env, demos[k][0][:steps], s, n, timing))
+                   replay_trial(env, demos[k][0][:steps], s, n, timing,
+                                demos[k][1].get("pushes", ()) if cfg.training_seeds else ()))
                   for s, n, k in zip(seeds, noise_seeds, nearest, strict=True)]
         records = _run_trials(cfg, trials, env)
         stage_names = env.task.stages
@@ -990,7 +993,8 @@ def report(results: dict) -> str:
     elif results["mode"] == "nearest":
         seeds, dist = results["seeds"], [t["layout_distance"] for t in results["trials"]]
         what = (f"Blind baseline: in each of {counted(n, 'scene')} "
-                + ("(**the demonstrations' own**: the same-scene replay test)" if results["training_seeds"] else
+                + ("(**the demonstrations' own**, their pushes repeated: the same-scene replay test)"
+                   if results["training_seeds"] else
                    f"(unseen, seeds {seeds[0]}..{seeds[-1]})")
                 + f", the demonstration of `{results['nearest']}` ({results['demonstrations']} in all) whose "
                 f"scene put the objects nearest, replayed open loop with fresh base noise; layout distance median "

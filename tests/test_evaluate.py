@@ -642,6 +642,11 @@ def test_a_pushed_recording_replays_with_its_pushes(tmp_path):
     assert outcomes[:2] == [True, False]
     n = min(len(paths[0]), len(paths[2]))
     assert np.abs(paths[0][:n, :2] - paths[2][:n, :2]).max() > 0.03  # the pushes on the way moved it
+    # the same-scene replay test of --nearest repeats them too: with the recorded noise it reproduces the recording
+    assert evaluate.main(["--sim", "--nearest", str(out), "--training-seeds", "--trials", "1", "--replay-noise-seed",
+                          "recorded", "--videos", "0", "--out", str(tmp_path / "same_scene")]) == 0
+    [trial] = json.loads((tmp_path / "same_scene" / "results.json").read_text())["trials"]
+    assert (trial["seed"], trial["demonstration"], trial["success"]) == (1, 1, True)
 
 
 def test_an_object_layout_is_the_scenes_and_only_its():
