@@ -1,0 +1,2 @@
+# the command that made these results, from the repository root
+TASK=open_drawer STATIC_TASK=transfer_cube EPISODES=50 STATIC_EPISODES=50 SIZE=120\ 160 CAMERAS=cam_high PARK_ERROR=0.02\ 0.08\ 0.10 PARK_PUSH='' DRIVE_PUSH=0.05\ 0.10\ 0.15 POLICY=act STEPS=20000 LR_SCHEDULE=cosine STATIC_PROB=0.5 SEED=1 TRIALS=50 TRAIN_ARGS=--backbone-width\ 32\ --dec-layers\ 1\ --qpos-noise\ 0.05 EVAL_ARGS=--videos\ 0 EVAL_WORKERS=2 bash sim_pipeline.sh
