@@ -7,6 +7,7 @@ noise) so that open-loop replay drifts the way it does on the real Tracer.
 
     python sim_env.py list [--json]          # tasks, layouts, stages, episode lengths
     python sim_env.py expert --task T --trials 50  # expert success rate, no rendering
+    python sim_env.py show --task T               # docs/tasks/T.png: every camera at an expert run's start, middle, end
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import time
 from collections import deque
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as pb
@@ -1418,6 +1420,57 @@ def turn_actions(radius: float = 1.0, speed: float = 0.5, angle: float = math.pi
     return np.array([np.concatenate([arms, [speed * s, speed / radius * s]]) for s in profile])
 
 
+def show_cameras(layout: str) -> tuple[str, ...]:
+    """The cameras a layout's data has: static ALOHA adds cam_low below the table's front edge."""
+    return CAMERA_NAMES + (("cam_low",) if layout == "static" else ())
+
+
+def expert_strip(task: str, seed: int = 0, image_size: tuple[int, int] = (120, 160)) -> np.ndarray:
+    """An RGB picture of a task: a row each for the start, the middle and the end of an expert run, each the
+    outside view beside every camera of the layout (scaled to its height), with the step and the sub-task."""
+    import cv2  # here: only this picture needs it
+
+    env = SimEnv(task, image_size=image_size, cameras=show_cameras(TASKS[task].layout))
+    try:
+        obs, rows = env.reset(seed=seed), []
+        shown = (0, env.episode_len // 2, env.episode_len)
+        for t in range(env.episode_len + 1):
+            if t > 0:
+                obs = env.step(env.expert())
+            if t not in shown:
+                continue
+            outside = env.outside_view()
+            h = outside.shape[0]
+            panels = [outside] + [cv2.resize(obs["images"][cam], (round(h * image_size[1] / image_size[0]), h),
+                                             interpolation=cv2.INTER_NEAREST) for cam in env.camera_names]
+            for panel, name in zip(panels, ("outside", *env.camera_names), strict=True):
+                for colour, width in (((0, 0, 0), 3), ((255, 255, 0), 1)):
+                    cv2.putText(panel, name, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, width, cv2.LINE_AA)
+            row = np.hstack(panels)
+            stage = env.task.stages[obs["stage"]] if obs["stage"] < len(env.task.stages) else "done"
+            bar = np.zeros((22, row.shape[1], 3), dtype=np.uint8)
+            cv2.putText(bar, f"{task}, seed {seed}: step {t}, {stage}" + (", success" if obs["success"] else ""),
+                        (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+            rows.append(np.vstack([bar, row]))
+        return np.vstack(rows)
+    finally:
+        env.close()
+
+
+def write_png(rgb: np.ndarray, out: Path) -> Path:
+    """Write an RGB image as a PNG, whole or not at all (a temporary file beside it, then renamed)."""
+    import cv2
+
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
+    if not ok:
+        raise ValueError(f"{out}: the image could not be encoded as PNG")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_bytes(data.tobytes())
+    os.replace(tmp, out)
+    return out
+
+
 def _expert_stats(task: str, seeds: range, cameras: tuple[str, ...], image_size) -> dict:
     env = SimEnv(task, image_size=image_size, cameras=cameras)
     reached = np.zeros(len(env.task.stages), dtype=int)
@@ -1452,6 +1505,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--render", action="store_true", help="render the three cameras (to time a full step)")
     p.add_argument("--image-size", type=cli.at_least(1), nargs=2, default=(120, 160), metavar=("H", "W"),
                    help="camera resolution with --render (default: 120 160)")
+    p = sub.add_parser("show", help="a PNG strip of the outside view and every camera at the start, middle and "
+                                    "end of an expert run")
+    p.add_argument("--task", required=True, help="the task")
+    p.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
+    p.add_argument("--image-size", type=cli.at_least(1), nargs=2, default=(120, 160), metavar=("H", "W"),
+                   help="camera resolution (default: 120 160)")
+    p.add_argument("--out", metavar="FILE", help="the PNG (default: docs/tasks/TASK.png)")
     p = sub.add_parser("drift", help="open-loop replay error after a 180-degree, 1 m radius turn of the base")
     p.add_argument("--replays", type=cli.at_least(1), default=20, help="replays, each with other base noise "
                                                                        "(default: %(default)s)")
@@ -1484,6 +1544,14 @@ def main(argv: list[str] | None = None) -> int:
             stages = "  ".join(f"{k} {v}/{r['episodes']}" for k, v in r["stages"].items())
             print(f"{name:<16} success {r['success']}/{r['episodes']}   {stages}   "
                   f"{r['ms_per_step']:.1f} ms/step{' with cameras' if args.render else ''}")
+        return 0
+    if args.cmd == "show":
+        if args.task not in TASKS:
+            print(f"error: unknown task {args.task!r}: expected one of {', '.join(TASKS)}", file=sys.stderr)
+            return 2
+        out = write_png(expert_strip(args.task, args.seed, tuple(args.image_size)),
+                        Path(args.out or f"docs/tasks/{args.task}.png"))
+        print(f"wrote {out}")
         return 0
     # drift: record the turn once, replay it with other base noise, compare where the right hand ends up
     env = SimEnv("open_drawer", cameras=())

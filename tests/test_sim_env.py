@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pybullet as pb
 import pytest
@@ -446,3 +447,15 @@ def test_cli_expert_refuses_a_bad_size_or_count_in_one_line():
     for flags in (["--render", "--image-size", "0", "0"], ["--trials", "0"]):
         out = run_cli("expert", "--task", "transfer_cube", *flags)
         assert out.returncode == 2 and "must be at least 1" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_show_draws_every_camera_at_the_start_middle_and_end_of_an_expert_run(tmp_path, capsys):
+    out = tmp_path / "strip.png"
+    assert sim_env.main(["show", "--task", "transfer_cube", "--image-size", "24", "32", "--out", str(out)]) == 0
+    strip = cv2.imread(str(out))
+    h, w = sim_env.OUTSIDE_VIEW_SIZE
+    assert strip.shape == (3 * (22 + h), w + 4 * (h * 32 // 24), 3)  # the outside view and cam_low with the three
+    rows = [strip[i * (22 + h) + 22:(i + 1) * (22 + h)] for i in range(3)]
+    assert not np.array_equal(rows[0], rows[2])  # the expert moved the scene
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+    assert sim_env.main(["show", "--task", "fly"]) == 2 and "unknown task 'fly'" in capsys.readouterr().err
