@@ -887,13 +887,13 @@ def replay_episode(cfg: Config) -> dict:
     return _finish(results, records, stage_names, timing, cfg.out_dir)
 
 
-def nearest_replay(cfg: Config) -> dict:
-    """The blind baseline: in each trial's scene, the demonstration of cfg.nearest whose scene put the objects
-    nearest (sim_env.object_layout) replayed open loop, with fresh base noise. It sees where things are at the
-    start and nothing after; a task it solves can be solved without closing the loop. With cfg.training_seeds
-    the trials are the demonstrations' own scenes, where the nearest is each one itself, its pushes repeated as
-    --replay repeats them: the paper's replay test, the base's noise the only change."""
-    demos = [load_replay(path, cfg.task) for path in find_episodes(cfg.nearest)]
+def nearest_replay(cfg: Config, paths: Sequence[Path]) -> dict:
+    """The blind baseline: in each trial's scene, the demonstration of `paths` (cfg.nearest's episodes) whose
+    scene put the objects nearest (sim_env.object_layout) replayed open loop, with fresh base noise. It sees
+    where things are at the start and nothing after; a task it solves can be solved without closing the loop.
+    With cfg.training_seeds the trials are the demonstrations' own scenes, where the nearest is each one itself,
+    its pushes repeated as --replay repeats them: the paper's replay test, the base's noise the only change."""
+    demos = [load_replay(path, cfg.task) for path in paths]
     demo_seeds = [int(attrs["seed"]) for _, attrs, _, _ in demos]
     seeds = sorted(demo_seeds)[:cfg.trials] if cfg.training_seeds else trial_seeds(cfg.seed, cfg.trials,
                                                                                       set(demo_seeds))
@@ -903,13 +903,15 @@ def nearest_replay(cfg: Config) -> dict:
     env = SimEnv(cfg.task, image_size=image_size, cameras=cameras)
     try:
         layouts = np.stack([object_layout(env, s) for s in demo_seeds])
-        nearest = [int(np.argmin(np.linalg.norm(layouts - object_layout(env, s), axis=1))) for s in seeds]
+        distances = [np.linalg.norm(layouts - object_layout(env, s), axis=1) for s in seeds]  # trial x demo
         timing, steps = Timing(), cfg.episode_len or env.episode_len
-        trials = [({"seed": s, "noise_seed": n, "demonstration": demo_seeds[k],
-                    "layout_distance": float(np.linalg.norm(layouts[k] - object_layout(env, s)))},
-                   replay_trial(env, demos[k][0][:steps], s, n, timing,
-                                demos[k][1].get("pushes", ()) if cfg.training_seeds else ()))
-                  for s, n, k in zip(seeds, noise_seeds, nearest, strict=True)]
+        trials = []
+        for s, n, d in zip(seeds, noise_seeds, distances, strict=True):
+            k = int(np.argmin(d))
+            pushes = demos[k][1].get("pushes", ()) if cfg.training_seeds else ()
+            trials.append(({"seed": s, "noise_seed": n, "demonstration": demo_seeds[k],
+                            "layout_distance": float(d[k])},
+                           replay_trial(env, demos[k][0][:steps], s, n, timing, pushes)))
         records = _run_trials(cfg, trials, env)
         stage_names = env.task.stages
     finally:
@@ -1157,7 +1159,7 @@ def _evaluate(cfg: Config) -> int:
             recorded_in = ep.attrs.get("task")
         cfg = with_task(cfg, recorded_in, str(demos[0]))
         cli.refuse_overwrite([] if cfg.overwrite else earlier_outputs(cfg.out_dir))
-        results = nearest_replay(cfg)
+        results = nearest_replay(cfg, demos)
     elif cfg.replay:
         with Episode(cfg.replay) as ep:
             recorded_in = ep.attrs.get("task")
